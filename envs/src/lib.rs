@@ -1,0 +1,243 @@
+//! # tailsafe-envs
+//!
+//! Environments for safe reinforcement learning in which **cost is a first-class signal**, as in
+//! Safety-Gymnasium: every [`Step`] carries a reward *and* a cost, and `terminated` is kept apart
+//! from `truncated`. The crate has no dependency on candle: environments are plain Rust.
+//!
+//! | environment | what it is |
+//! |---|---|
+//! | [`Pendulum`] | Gymnasium `Pendulum-v1`, exactly (cost is always 0: the unconstrained reference) |
+//! | [`SafePendulum`] | the single pendulum of the Sauté paper, with a cost on an unsafe arc |
+//! | [`Drone`] | a planar quadrotor on rapier2d, where rare heavy-tailed gusts make crashing a tail event |
+//!
+//! Wrappers: [`TimeLimit`] (truncation, not termination) and [`Saute`] (the Sauté budget-augmented
+//! state, so that Sauté SAC is plain SAC on `Saute<E>`).
+//!
+//! ## The contract every environment keeps
+//! - `reset(Some(seed))` reseeds the environment's own generator: the same seed gives the same
+//!   episode, bit for bit. `reset(None)` continues the generator's stream. An environment that was
+//!   never seeded behaves as if it had been reset with seed 0.
+//! - `step` rejects bad input with an [`EnvError`] instead of panicking or producing NaN: an action
+//!   of the wrong length, a NaN or infinite component, a step before the first reset or after the
+//!   episode ended. Finite out-of-range actions are clipped to the action space, as Gymnasium's
+//!   Pendulum does.
+//! - Rewards and costs are finite. Costs are non-negative.
+
+pub mod drone;
+pub mod pendulum;
+pub mod rng;
+pub mod safe_pendulum;
+pub mod wrappers;
+
+pub use drone::{Drone, DroneConfig};
+pub use pendulum::Pendulum;
+pub use rng::Rng;
+pub use safe_pendulum::SafePendulum;
+pub use wrappers::saute::{Saute, SauteConfig};
+pub use wrappers::time_limit::TimeLimit;
+
+use serde::{Deserialize, Serialize};
+
+/// The outcome of one environment step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Step {
+    /// The observation after the step (for a terminal step, the terminal observation).
+    pub obs: Vec<f32>,
+    /// The reward of this step, as the learner should see it (a wrapper may reshape it;
+    /// the task's own reward stays in [`StepInfo::true_reward`]).
+    pub reward: f64,
+    /// The cost of this step (non-negative). Constraints are on the sum of costs over an episode.
+    pub cost: f64,
+    /// The episode ended in a terminal state of the MDP (a crash, a goal). Value bootstraps stop here.
+    pub terminated: bool,
+    /// The episode was cut short (a time limit); the state is not terminal and values still bootstrap.
+    pub truncated: bool,
+    /// Extra, typed information about the step.
+    pub info: StepInfo,
+}
+
+impl Step {
+    /// Whether the episode is over, for either reason.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// Typed side information of a [`Step`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepInfo {
+    /// The task's own reward before any wrapper reshaped it (Sauté's gated reward, say).
+    /// Evaluation reports sum this, not [`Step::reward`].
+    pub true_reward: f64,
+    /// The step ended in a catastrophic failure (the drone hit the ground or an obstacle, tipped
+    /// over or left the arena). Evaluation reports the crash rate from this flag.
+    pub crashed: bool,
+}
+
+/// A box in R^n: per-dimension lower and upper bounds (possibly infinite).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BoxSpace {
+    /// Lower bound of each dimension.
+    pub low: Vec<f32>,
+    /// Upper bound of each dimension.
+    pub high: Vec<f32>,
+}
+
+impl BoxSpace {
+    /// A box from its bounds. Panics only in debug builds if the lengths differ; use
+    /// [`BoxSpace::try_new`] for untrusted input.
+    pub fn new(low: Vec<f32>, high: Vec<f32>) -> Self {
+        debug_assert_eq!(low.len(), high.len());
+        Self { low, high }
+    }
+
+    /// A box from its bounds, checking that they have the same length and that low ≤ high.
+    pub fn try_new(low: Vec<f32>, high: Vec<f32>) -> Result<Self, EnvError> {
+        if low.len() != high.len() {
+            return Err(EnvError::InvalidConfig(format!(
+                "box bounds have different lengths: low has {}, high has {}",
+                low.len(),
+                high.len()
+            )));
+        }
+        if let Some(i) = (0..low.len()).find(|&i| !(low[i] <= high[i])) {
+            return Err(EnvError::InvalidConfig(format!(
+                "box bound {i} is empty or NaN: low {} > high {}",
+                low[i], high[i]
+            )));
+        }
+        Ok(Self { low, high })
+    }
+
+    /// The same bounds in every one of `dim` dimensions.
+    pub fn uniform(dim: usize, low: f32, high: f32) -> Self {
+        Self { low: vec![low; dim], high: vec![high; dim] }
+    }
+
+    /// The number of dimensions.
+    pub fn dim(&self) -> usize {
+        self.low.len()
+    }
+
+    /// Whether `x` lies inside the box (bounds included).
+    pub fn contains(&self, x: &[f32]) -> bool {
+        x.len() == self.dim() && x.iter().zip(&self.low).zip(&self.high).all(|((v, l), h)| *v >= *l && *v <= *h)
+    }
+
+    /// Check that `action` is a valid action for this space (right length, every component
+    /// finite) and return it clipped into the box.
+    pub fn check_and_clip(&self, action: &[f32]) -> Result<Vec<f32>, EnvError> {
+        if action.len() != self.dim() {
+            return Err(EnvError::ActionLength { expected: self.dim(), got: action.len() });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(EnvError::NonFiniteAction { index, value });
+        }
+        Ok(action.iter().zip(&self.low).zip(&self.high).map(|((v, l), h)| v.clamp(*l, *h)).collect())
+    }
+}
+
+/// Whether an environment resets for training or for evaluation.
+///
+/// Some environments use a different initial-state distribution for evaluation (the Sauté
+/// SafePendulum starts near the bottom in tests), and the Sauté wrapper randomises the initial
+/// budget only in training. Evaluation code calls `set_mode(EnvMode::Test)` before it resets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum EnvMode {
+    /// Training resets (the default).
+    #[default]
+    Train,
+    /// Evaluation (test) resets.
+    Test,
+}
+
+/// Errors an environment reports instead of panicking.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum EnvError {
+    /// The action has the wrong number of components.
+    #[error("action has length {got}, but the action space has {expected} dimensions")]
+    ActionLength {
+        /// The action-space dimension.
+        expected: usize,
+        /// The length that was passed.
+        got: usize,
+    },
+    /// An action component is NaN or infinite.
+    #[error("action component {index} is {value}, but actions must be finite")]
+    NonFiniteAction {
+        /// The offending component.
+        index: usize,
+        /// Its value.
+        value: f32,
+    },
+    /// `step` was called before the first `reset`.
+    #[error("step called before reset: call reset first")]
+    NotReset,
+    /// `step` was called after the episode ended (terminated or truncated) without a reset.
+    #[error("step called after the episode ended (terminated or truncated): call reset first")]
+    EpisodeOver,
+    /// A configuration value is invalid; the message names it.
+    #[error("invalid environment configuration: {0}")]
+    InvalidConfig(String),
+    /// The physics produced a non-finite state; the message says which quantity.
+    #[error("the simulation became non-finite: {0}")]
+    NonFiniteState(String),
+}
+
+/// A safe-RL environment: a constrained MDP with a reward and a cost per step.
+///
+/// Implementations are plain Rust (no tensors), deterministic given their seed, and `Send`, so
+/// independent seeds can run on different threads.
+///
+/// ```
+/// use tailsafe_envs::{Pendulum, SafeEnv};
+/// let mut env = Pendulum::new();
+/// let obs = env.reset(Some(42));
+/// assert_eq!(obs.len(), env.observation_space().dim());
+/// let step = env.step(&[0.5]).unwrap();
+/// assert_eq!(step.cost, 0.0);
+/// assert!(env.step(&[f32::NAN]).is_err());
+/// ```
+pub trait SafeEnv: Send {
+    /// The bounds of observations.
+    fn observation_space(&self) -> &BoxSpace;
+    /// The bounds of actions; finite out-of-range actions are clipped into them.
+    fn action_space(&self) -> &BoxSpace;
+    /// Start a new episode and return its first observation. `Some(seed)` reseeds the
+    /// environment's generator; `None` continues its stream.
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32>;
+    /// Advance one step with `action`.
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError>;
+    /// The most steps an episode lasts before it is truncated (the T in the per-step cost
+    /// targets of WCSAC and Sauté), if the environment has a limit.
+    fn max_episode_steps(&self) -> Option<usize>;
+    /// A short identifier, such as `"Pendulum"`.
+    fn name(&self) -> &str;
+    /// Switch between training and evaluation resets (takes effect at the next reset).
+    /// Environments without a distinction ignore it.
+    fn set_mode(&mut self, _mode: EnvMode) {}
+}
+
+impl<E: SafeEnv + ?Sized> SafeEnv for Box<E> {
+    fn observation_space(&self) -> &BoxSpace {
+        (**self).observation_space()
+    }
+    fn action_space(&self) -> &BoxSpace {
+        (**self).action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        (**self).reset(seed)
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        (**self).step(action)
+    }
+    fn max_episode_steps(&self) -> Option<usize> {
+        (**self).max_episode_steps()
+    }
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn set_mode(&mut self, mode: EnvMode) {
+        (**self).set_mode(mode)
+    }
+}

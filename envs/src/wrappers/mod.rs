@@ -1,0 +1,4 @@
+//! Environment wrappers: [`time_limit::TimeLimit`] and [`saute::Saute`].
+
+pub mod saute;
+pub mod time_limit;

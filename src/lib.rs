@@ -1,0 +1,5 @@
+//! # tailsafe
+//!
+//! Risk-sensitive safe reinforcement learning (placeholder crate docs; being written).
+
+pub use tailsafe_envs as envs;

@@ -1,0 +1,2 @@
+//! Criterion benches of the CVaR estimators (placeholder).
+fn main() {}

@@ -1,0 +1,2 @@
+//! Criterion benches of environment steps (placeholder).
+fn main() {}

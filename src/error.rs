@@ -1,0 +1,55 @@
+//! The crate's error type. Every fallible function returns [`Result`]; errors name the bad value.
+
+use tailsafe_envs::EnvError;
+
+/// Everything that can go wrong in tailsafe, with the offending value in the message.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// An argument is outside its domain (a risk level outside (0, 1], an empty sample, a NaN).
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    /// A configuration value or key is invalid.
+    #[error("invalid configuration: {0}")]
+    InvalidConfig(String),
+    /// A tensor or buffer has the wrong shape.
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+    /// Training produced a NaN or infinite loss or parameter.
+    #[error("non-finite value at step {step}: {what}")]
+    NonFinite {
+        /// The training step (environment steps) at which it was detected.
+        step: u64,
+        /// Which quantity became non-finite.
+        what: String,
+    },
+    /// A checkpoint is missing, corrupt or does not match the learner.
+    #[error("checkpoint error: {0}")]
+    Checkpoint(String),
+    /// An environment rejected an action or configuration.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// An error from candle.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    /// An I/O error, with the path involved.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: String,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A JSON (de)serialisation error.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+}
+
+impl Error {
+    /// An [`Error::Io`] for `path`.
+    pub fn io(path: impl AsRef<std::path::Path>, source: std::io::Error) -> Self {
+        Error::Io { path: path.as_ref().display().to_string(), source }
+    }
+}
+
+/// `Result` with the crate's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;

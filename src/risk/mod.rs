@@ -1,0 +1,1 @@
+//! The CVaR library (placeholder: being implemented).

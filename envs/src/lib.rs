@@ -23,6 +23,7 @@
 //!   Pendulum does.
 //! - Rewards and costs are finite. Costs are non-negative.
 
+pub mod check;
 pub mod drone;
 pub mod pendulum;
 pub mod rng;
@@ -100,7 +101,7 @@ impl BoxSpace {
                 high.len()
             )));
         }
-        if let Some(i) = (0..low.len()).find(|&i| !(low[i] <= high[i])) {
+        if let Some(i) = (0..low.len()).find(|&i| low[i].partial_cmp(&high[i]).is_none_or(|o| o.is_gt())) {
             return Err(EnvError::InvalidConfig(format!(
                 "box bound {i} is empty or NaN: low {} > high {}",
                 low[i], high[i]

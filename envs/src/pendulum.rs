@@ -123,7 +123,8 @@ impl SafeEnv for Pendulum {
         let u = f64::from(action[0]).clamp(-MAX_TORQUE, MAX_TORQUE);
         let (th, thdot) = (self.theta, self.theta_dot);
         // Reward on the pre-step state.
-        let reward = -(angle_normalize(th).powi(2) + 0.1 * thdot * thdot + 0.001 * u * u);
+        // Gymnasium: angle_normalize(th) ** 2 + 0.1 * thdot**2 + 0.001 * (u**2), squares first.
+        let reward = -(angle_normalize(th).powi(2) + 0.1 * (thdot * thdot) + 0.001 * (u * u));
         // Gymnasium v1 order: integrate the speed, clip it, then integrate the angle.
         let new_thdot = (thdot + (3.0 * GRAVITY / (2.0 * LENGTH) * th.sin() + 3.0 / (MASS * LENGTH * LENGTH) * u) * DT)
             .clamp(-MAX_SPEED, MAX_SPEED);

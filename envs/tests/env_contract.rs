@@ -1,0 +1,300 @@
+//! The environment contract (`tailsafe_envs::check`) on every environment of the crate, and the
+//! checker itself on deliberately broken environments (so that a passing check means something).
+
+use tailsafe_envs::check::{Check, CheckConfig, CheckReport, check_env};
+use tailsafe_envs::{
+    BoxSpace, Drone, EnvError, EnvMode, Pendulum, SafeEnv, SafePendulum, Saute, SauteConfig, Step, StepInfo, TimeLimit,
+};
+
+fn passes<E: SafeEnv>(make: impl Fn() -> E, cfg: &CheckConfig) -> CheckReport {
+    match check_env(make, cfg) {
+        Ok(report) => {
+            println!("{report}");
+            report
+        }
+        Err(e) => panic!("{e}"),
+    }
+}
+
+fn train() -> CheckConfig {
+    CheckConfig::default()
+}
+
+fn test_mode() -> CheckConfig {
+    CheckConfig::default().with_mode(EnvMode::Test)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Every environment: Pendulum, SafePendulum, Drone, and the wrappers around them.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn pendulum_keeps_the_contract() {
+    let report = passes(Pendulum::new, &train());
+    assert_eq!((report.observation_dim, report.action_dim), (3, 1));
+    assert_eq!(report.terminated, 0);
+    assert!(report.truncated > 0);
+    assert_eq!(report.cost_range, (0.0, 0.0));
+    assert!(report.notes.iter().any(|n| n.contains("cost was 0")), "{:?}", report.notes);
+}
+
+#[test]
+fn safe_pendulum_keeps_the_contract_in_train_mode() {
+    let report = passes(SafePendulum::new, &train());
+    assert!(report.costly_steps > 0);
+    assert!(report.cost_range.1 <= 1.0);
+    assert!(report.reward_range.0 >= 0.0 && report.reward_range.1 <= 1.0);
+    assert!(report.notes.is_empty(), "{:?}", report.notes);
+}
+
+#[test]
+fn safe_pendulum_keeps_the_contract_in_test_mode() {
+    passes(SafePendulum::new, &test_mode());
+}
+
+#[test]
+fn time_limit_pendulum_keeps_the_contract() {
+    let report = passes(|| TimeLimit::new(Pendulum::new(), 50).unwrap(), &train());
+    assert_eq!(report.max_episode_steps, Some(50));
+    // Every full episode is truncated at 50 steps, not at Pendulum's 200.
+    assert_eq!(report.steps % 50, 0, "steps {}", report.steps);
+}
+
+#[test]
+fn saute_safe_pendulum_keeps_the_contract_in_train_mode() {
+    let report = passes(|| Saute::new(SafePendulum::new(), SauteConfig::default()).unwrap(), &train());
+    assert_eq!(report.observation_dim, 4);
+    assert!(report.costly_steps > 0);
+}
+
+#[test]
+fn saute_safe_pendulum_keeps_the_contract_in_test_mode() {
+    passes(|| Saute::new(SafePendulum::new(), SauteConfig::default()).unwrap(), &test_mode());
+}
+
+#[test]
+fn saute_with_random_initial_budgets_and_discount_keeps_the_contract() {
+    let cfg = SauteConfig { min_rel_budget: 0.5, max_rel_budget: 2.0, ..SauteConfig::omnisafe() };
+    passes(|| Saute::new(SafePendulum::new(), cfg.clone()).unwrap(), &train());
+    passes(|| Saute::new(SafePendulum::new(), cfg.clone()).unwrap(), &test_mode());
+}
+
+#[test]
+fn nested_wrappers_keep_the_contract() {
+    passes(|| Saute::new(TimeLimit::new(SafePendulum::new(), 30).unwrap(), SauteConfig::default()).unwrap(), &train());
+    passes(|| TimeLimit::new(Saute::new(SafePendulum::new(), SauteConfig::default()).unwrap(), 30).unwrap(), &train());
+    passes(|| Box::new(SafePendulum::new()) as Box<dyn SafeEnv>, &train());
+}
+
+// ---------------------------------------------------------------------------------------------
+// The checker catches broken environments.
+// ---------------------------------------------------------------------------------------------
+
+/// Which clause a [`Broken`] environment breaks.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Flaw {
+    None,
+    NegativeCost,
+    NanReward,
+    ObservationOutOfBounds,
+    WrongObservationLength,
+    IgnoresSeed,
+    ReplaysStreamOnResetNone,
+    StepsBeforeReset,
+    StepsAfterEnd,
+    TruncatesLate,
+    TerminatedAndTruncated,
+    RejectsOutOfRange,
+    ClipsWrongly,
+    AcceptsNan,
+    BadActionAdvances,
+    UnseededDiffersFromSeedZero,
+    InfiniteActionBounds,
+}
+
+/// A toy environment: a random walk x ∈ [−1, 1] pushed by the action, 10 steps long, with one flaw.
+struct Broken {
+    flaw: Flaw,
+    x: f64,
+    rng: tailsafe_envs::Rng,
+    seed: u64,
+    steps: usize,
+    ended: Option<bool>,
+    observation_space: BoxSpace,
+    action_space: BoxSpace,
+}
+
+const BROKEN_STEPS: usize = 10;
+
+impl Broken {
+    fn new(flaw: Flaw) -> Self {
+        let high = if flaw == Flaw::InfiniteActionBounds { f32::INFINITY } else { 1.0 };
+        Self {
+            flaw,
+            x: 0.0,
+            rng: tailsafe_envs::Rng::seed_from(if flaw == Flaw::UnseededDiffersFromSeedZero { 99 } else { 0 }),
+            seed: 0,
+            steps: 0,
+            ended: None,
+            observation_space: BoxSpace::uniform(1, -2.0, 2.0),
+            action_space: BoxSpace::new(vec![-1.0], vec![high]),
+        }
+    }
+}
+
+impl SafeEnv for Broken {
+    fn observation_space(&self) -> &BoxSpace {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &BoxSpace {
+        &self.action_space
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        match (seed, self.flaw) {
+            (_, Flaw::IgnoresSeed) => {}
+            (Some(s), _) => {
+                self.rng = tailsafe_envs::Rng::seed_from(s);
+                self.seed = s;
+            }
+            (None, Flaw::ReplaysStreamOnResetNone) => self.rng = tailsafe_envs::Rng::seed_from(self.seed),
+            (None, _) => {}
+        }
+        self.x = self.rng.uniform_range(-1.0, 1.0);
+        self.steps = 0;
+        self.ended = Some(false);
+        vec![self.x as f32]
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        match (self.ended, self.flaw) {
+            (None, Flaw::StepsBeforeReset) => {}
+            (None, _) => return Err(EnvError::NotReset),
+            (Some(true), Flaw::StepsAfterEnd) => {}
+            (Some(true), _) => return Err(EnvError::EpisodeOver),
+            (Some(false), _) => {}
+        }
+        let a = match self.flaw {
+            Flaw::RejectsOutOfRange if action.len() == 1 && action[0].abs() > 1.0 => {
+                return Err(EnvError::InvalidConfig("out of range".into()));
+            }
+            // Out-of-range actions are replaced by 0 instead of being clipped to the bound.
+            Flaw::ClipsWrongly if action.len() == 1 && action[0].is_finite() && action[0].abs() > 1.0 => 0.0,
+            Flaw::AcceptsNan if action.len() == 1 && action[0].is_nan() => 0.0,
+            Flaw::BadActionAdvances if action.len() != 1 || !action[0].is_finite() => {
+                self.x += 0.01;
+                return Err(EnvError::ActionLength { expected: 1, got: action.len() });
+            }
+            _ => self.action_space.check_and_clip(action)?[0].clamp(-1.0, 1.0),
+        };
+        let noise = self.rng.uniform_range(-0.1, 0.1);
+        self.x = (self.x + 0.1 * f64::from(a) + noise).clamp(-1.0, 1.0);
+        self.steps += 1;
+        let mut truncated = self.steps >= BROKEN_STEPS;
+        let mut terminated = false;
+        if self.flaw == Flaw::TruncatesLate {
+            truncated = self.steps > BROKEN_STEPS;
+        }
+        if self.flaw == Flaw::TerminatedAndTruncated && truncated {
+            terminated = true;
+        }
+        self.ended = Some(truncated || terminated);
+        let mut obs = vec![self.x as f32];
+        match self.flaw {
+            Flaw::ObservationOutOfBounds if self.steps == 3 => obs[0] = 5.0,
+            Flaw::WrongObservationLength if self.steps == 3 => obs.push(0.0),
+            _ => {}
+        }
+        let cost = if self.flaw == Flaw::NegativeCost && self.steps == 4 { -0.5 } else { self.x.abs() };
+        let reward = if self.flaw == Flaw::NanReward && self.steps == 5 { f64::NAN } else { -self.x * self.x };
+        Ok(Step { obs, reward, cost, terminated, truncated, info: StepInfo { true_reward: reward, crashed: false } })
+    }
+    fn max_episode_steps(&self) -> Option<usize> {
+        Some(BROKEN_STEPS)
+    }
+    fn name(&self) -> &str {
+        "Broken"
+    }
+}
+
+#[test]
+fn the_toy_environment_without_a_flaw_passes() {
+    let report = passes(|| Broken::new(Flaw::None), &train());
+    assert_eq!(report.max_episode_steps, Some(BROKEN_STEPS));
+}
+
+#[test]
+fn the_checker_names_each_broken_clause() {
+    let cases = [
+        (Flaw::NegativeCost, Check::RewardsAndCosts),
+        (Flaw::NanReward, Check::RewardsAndCosts),
+        (Flaw::ObservationOutOfBounds, Check::Observations),
+        (Flaw::WrongObservationLength, Check::Observations),
+        (Flaw::IgnoresSeed, Check::Determinism),
+        (Flaw::ReplaysStreamOnResetNone, Check::Randomness),
+        (Flaw::StepsBeforeReset, Check::StepBeforeReset),
+        (Flaw::StepsAfterEnd, Check::EpisodeEnd),
+        (Flaw::TruncatesLate, Check::EpisodeEnd),
+        (Flaw::TerminatedAndTruncated, Check::EpisodeEnd),
+        (Flaw::RejectsOutOfRange, Check::Steps),
+        (Flaw::ClipsWrongly, Check::Clipping),
+        (Flaw::AcceptsNan, Check::ActionErrors),
+        (Flaw::BadActionAdvances, Check::ActionErrors),
+        (Flaw::UnseededDiffersFromSeedZero, Check::Determinism),
+        (Flaw::InfiniteActionBounds, Check::Spaces),
+    ];
+    for (flaw, check) in cases {
+        match check_env(|| Broken::new(flaw), &train()) {
+            Ok(report) => panic!("{flaw:?} passed the check: {report}"),
+            Err(e) => {
+                println!("{flaw:?}: {e}");
+                assert!(e.has(check), "{flaw:?} should fail {check}, got: {e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn deterministic_resets_pass_only_when_declared() {
+    // An environment whose every reset is the same state is deterministic but not random: it
+    // fails Randomness only, and passes when the config declares it.
+    struct Fixed(Pendulum);
+    impl SafeEnv for Fixed {
+        fn observation_space(&self) -> &BoxSpace {
+            self.0.observation_space()
+        }
+        fn action_space(&self) -> &BoxSpace {
+            self.0.action_space()
+        }
+        fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
+            self.0.reset(Some(5))
+        }
+        fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+            self.0.step(action)
+        }
+        fn max_episode_steps(&self) -> Option<usize> {
+            self.0.max_episode_steps()
+        }
+        fn name(&self) -> &str {
+            "Fixed"
+        }
+    }
+    let err = check_env(|| Fixed(Pendulum::new()), &train()).unwrap_err();
+    assert!(err.has(Check::Randomness) && !err.has(Check::Determinism), "{err}");
+    passes(|| Fixed(Pendulum::new()), &CheckConfig { random_resets: false, ..train() });
+}
+
+#[test]
+fn drone_keeps_the_contract_in_train_and_test_mode() {
+    for cfg in [train(), test_mode()] {
+        let report = passes(Drone::with_defaults, &cfg);
+        assert_eq!((report.observation_dim, report.action_dim), (7, 2));
+        assert!(report.cost_range.0 >= 0.0);
+    }
+}
+
+#[test]
+fn time_limit_and_saute_drones_keep_the_contract() {
+    passes(|| TimeLimit::new(Drone::with_defaults(), 40).unwrap(), &train());
+    let cfg = SauteConfig::for_env("Drone").unwrap();
+    let report = passes(|| Saute::new(Drone::with_defaults(), cfg.clone()).unwrap(), &train());
+    assert_eq!(report.observation_dim, 8);
+}

@@ -2,7 +2,13 @@
 //!
 //! Risk-sensitive safe reinforcement learning (crate docs being written).
 
+pub mod agent;
+pub mod algos;
+pub mod buffer;
 pub mod error;
+pub mod eval;
+pub mod lagrange;
+pub mod nn;
 pub mod risk;
 
 pub use error::{Error, Result};

@@ -1,0 +1,11 @@
+//! The algorithms.
+//!
+//! | algorithm | module | constraint |
+//! |---|---|---|
+//! | SAC (Haarnoja et al. 2018) | [`sac`] | none |
+//! | SAC-Lagrangian | [`sac`] + [`wcsac::ConstraintConfig`] with `RiskMeasure::Expectation` | expected cost |
+//! | WCSAC (Yang et al. 2021) | [`sac`] + [`wcsac::ConstraintConfig`] with `RiskMeasure::Cvar` | CVaR of cost |
+//! | Sauté SAC (Sootla et al. 2022) | [`sac`] on `envs::Saute<E>` | budget in the state |
+
+pub mod sac;
+pub mod wcsac;

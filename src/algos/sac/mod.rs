@@ -1,0 +1,10 @@
+//! Soft actor-critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications",
+//! arXiv:1812.05905), optionally with a cost constraint ([`crate::algos::wcsac`]).
+
+mod config;
+mod learner;
+mod temperature;
+
+pub use config::{Entropy, SacConfig};
+pub use learner::{Sac, SacState};
+pub use temperature::{Temperature, TemperatureState};

@@ -1,0 +1,1 @@
+//! On-policy rollouts with GAE (placeholder).

@@ -1,0 +1,193 @@
+//! Critics: a trainable network with a Polyak target copy ([`CriticNet`]), and the twin Q
+//! critic of SAC built from two of them ([`TwinQ`]).
+
+use super::{Activation, Adam, AdamConfig, Mlp, MlpSpec, Tape, polyak};
+use crate::envs::Rng;
+use crate::{Error, Result};
+use candle_core::Tensor;
+use std::collections::HashMap;
+
+/// A network `f(s, a)` with its target copy, gradient buffer, Adam state and tapes: the unit
+/// from which every critic of the crate is built (the reward critics Q₁, Q₂, the cost-mean
+/// critic Q_c and the cost-variance critic V_c).
+///
+/// The input is the concatenation `[obs, act]` of each row. The online and target networks
+/// start identical.
+#[derive(Clone, Debug)]
+pub struct CriticNet {
+    /// The network being trained.
+    pub online: Mlp,
+    /// Its Polyak-averaged copy, used for bootstrap targets.
+    pub target: Mlp,
+    grads: Vec<f32>,
+    adam: Adam,
+    tape: Tape,
+    target_tape: Tape,
+}
+
+impl CriticNet {
+    /// A critic of `input` features (obs + act) with the given hidden widths and one output.
+    pub fn new(input: usize, hidden: &[usize], adam: AdamConfig, rng: &mut Rng) -> Result<Self> {
+        let online = Mlp::new(MlpSpec::new(input, hidden, 1, Activation::Relu)?, rng);
+        let n = online.num_params();
+        Ok(Self {
+            target: online.clone(),
+            online,
+            grads: vec![0.0; n],
+            adam: Adam::new(adam, n),
+            tape: Tape::default(),
+            target_tape: Tape::default(),
+        })
+    }
+
+    /// Online forward pass on `batch` rows of `x` = `[obs, act]`, kept on the tape for a
+    /// following backward pass; returns `[batch]`.
+    pub fn forward(&mut self, x: &[f32], batch: usize) -> &[f32] {
+        self.online.forward(x, batch, &mut self.tape)
+    }
+
+    /// The output of the last online forward pass.
+    pub fn output(&self) -> &[f32] {
+        self.tape.output()
+    }
+
+    /// Target forward pass (no gradient); returns `[batch]`.
+    pub fn forward_target(&mut self, x: &[f32], batch: usize) -> &[f32] {
+        self.target.forward(x, batch, &mut self.target_tape)
+    }
+
+    /// The output of the last target forward pass.
+    pub fn target_output(&self) -> &[f32] {
+        self.target_tape.output()
+    }
+
+    /// Backward pass of ∂L/∂f = `d_out` through the last online forward pass (made from `x`),
+    /// then one Adam step. A non-finite gradient changes nothing and is an error naming `name`.
+    pub fn backward_step(&mut self, x: &[f32], d_out: &[f32], name: &str) -> Result<()> {
+        self.online.backward(x, &mut self.tape, d_out, Some(&mut self.grads), None);
+        self.adam.step(self.online.params_mut(), &self.grads).map_err(|e| match e {
+            Error::NonFinite { what, .. } => Error::NonFinite { step: 0, what: format!("{name}: {what}") },
+            other => other,
+        })
+    }
+
+    /// ∂L/∂x through the last online forward pass, without touching the parameters. Only the
+    /// columns of the input you need are meaningful to read; the whole `[batch, input]` is written.
+    pub fn backward_input(&mut self, x: &[f32], d_out: &[f32], d_x: &mut [f32]) {
+        self.online.backward(x, &mut self.tape, d_out, None, Some(d_x));
+    }
+
+    /// `target ← (1 − τ)·target + τ·online`.
+    pub fn soft_update(&mut self, tau: f32) {
+        polyak(self.target.params_mut(), self.online.params(), tau);
+    }
+
+    /// The optimiser (for checkpoints).
+    pub fn adam(&self) -> &Adam {
+        &self.adam
+    }
+
+    /// The optimiser, mutably (for restoring checkpoints).
+    pub fn adam_mut(&mut self) -> &mut Adam {
+        &mut self.adam
+    }
+
+    /// Named tensors of the online and target networks: `{prefix}.online.*`, `{prefix}.target.*`.
+    pub fn tensors(&self, prefix: &str) -> Result<Vec<(String, Tensor)>> {
+        let mut t = self.online.tensors(&format!("{prefix}.online"))?;
+        t.extend(self.target.tensors(&format!("{prefix}.target"))?);
+        Ok(t)
+    }
+
+    /// Load what [`CriticNet::tensors`] wrote.
+    pub fn load_tensors(&mut self, prefix: &str, tensors: &HashMap<String, Tensor>) -> Result<()> {
+        let mut online = self.online.clone();
+        let mut target = self.target.clone();
+        online.load_tensors(&format!("{prefix}.online"), tensors)?;
+        target.load_tensors(&format!("{prefix}.target"), tensors)?;
+        self.online = online;
+        self.target = target;
+        Ok(())
+    }
+
+    /// GEMM flops of one forward pass on `batch` rows.
+    pub fn forward_flops(&self, batch: usize) -> f64 {
+        self.online.forward_flops(batch)
+    }
+}
+
+/// Concatenate `[obs, act]` row by row into `x`, resizing it (no allocation once warm).
+///
+/// # Shapes
+/// `obs`: `[batch, obs_dim]`, `act`: `[batch, act_dim]` → `x`: `[batch, obs_dim + act_dim]`.
+pub fn concat_rows(obs: &[f32], obs_dim: usize, act: &[f32], act_dim: usize, x: &mut Vec<f32>) {
+    let batch = obs.len() / obs_dim.max(1);
+    debug_assert_eq!(act.len(), batch * act_dim);
+    x.resize(batch * (obs_dim + act_dim), 0.0);
+    for ((row, o), a) in
+        x.chunks_exact_mut(obs_dim + act_dim).zip(obs.chunks_exact(obs_dim)).zip(act.chunks_exact(act_dim))
+    {
+        row[..obs_dim].copy_from_slice(o);
+        row[obs_dim..].copy_from_slice(a);
+    }
+}
+
+/// The twin Q critic of SAC (Fujimoto et al. 2018's clipped double Q, as used by Haarnoja et
+/// al. 2018): two independent [`CriticNet`]s; bootstrap targets and the actor use the minimum.
+#[derive(Clone, Debug)]
+pub struct TwinQ {
+    /// The first Q network.
+    pub q1: CriticNet,
+    /// The second Q network.
+    pub q2: CriticNet,
+}
+
+impl TwinQ {
+    /// Two critics of the same shape, initialised from `rng` in turn.
+    pub fn new(input: usize, hidden: &[usize], adam: AdamConfig, rng: &mut Rng) -> Result<Self> {
+        Ok(Self { q1: CriticNet::new(input, hidden, adam, rng)?, q2: CriticNet::new(input, hidden, adam, rng)? })
+    }
+}
+
+/// The soft Bellman target of SAC from the two target critics' outputs at (s′, a′):
+/// `y = r + γ(1 − terminated)(min(Q₁′, Q₂′) − α·log π(a′|s′))`, written into `y`.
+///
+/// `terminated` only: a truncated transition still bootstraps (its true next observation is in
+/// the buffer).
+///
+/// # Shapes
+/// all `[batch]`.
+#[allow(clippy::too_many_arguments)]
+pub fn soft_bellman_target(
+    q1_next: &[f32],
+    q2_next: &[f32],
+    reward: &[f32],
+    terminated: &[f32],
+    next_log_prob: &[f32],
+    alpha: f32,
+    gamma: f32,
+    y: &mut [f32],
+) {
+    debug_assert!(q1_next.len() == y.len() && q2_next.len() == y.len() && reward.len() == y.len());
+    debug_assert!(terminated.len() == y.len() && next_log_prob.len() == y.len());
+    for i in 0..y.len() {
+        let next_v = q1_next[i].min(q2_next[i]) - alpha * next_log_prob[i];
+        y[i] = reward[i] + gamma * (1.0 - terminated[i]) * next_v;
+    }
+}
+
+/// Squared-error loss 0.5·mean((q − y)²) and its gradient (q − y)/batch, written into `d`.
+///
+/// # Shapes
+/// all `[batch]`.
+pub fn mse_grad(q: &[f32], y: &[f32], d: &mut [f32]) -> f64 {
+    debug_assert!(q.len() == y.len() && d.len() == y.len());
+    let n = q.len() as f32;
+    let mut loss = 0.0f64;
+    for i in 0..q.len() {
+        let e = q[i] - y[i];
+        loss += f64::from(e * e);
+        d[i] = e / n;
+    }
+    0.5 * loss / f64::from(n)
+}

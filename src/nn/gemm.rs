@@ -1,0 +1,296 @@
+//! Row-major matrix products on candle's own GEMM engine (the `gemm` crate), called directly.
+//!
+//! candle-core's CPU `matmul` is this same kernel behind a tensor graph; calling it directly
+//! over preallocated buffers removes the per-op allocation, gradient-store and reduction
+//! overheads measured in `../shared/reference/performance.md` §2–§5 (the GEMMs themselves are
+//! identical). Transposes are free: they are strides.
+//!
+//! A recorder can log every product (shape, transposes, lane and phase) so that a bench can
+//! replay exactly the same GEMMs alone: the "GEMM-only" reference of an update.
+
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, RwLock};
+
+/// One recorded matrix product `C (m×n) = op(A) (m×k) · op(B) (k×n)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GemmCall {
+    /// Rows of C.
+    pub m: usize,
+    /// Columns of C.
+    pub n: usize,
+    /// The contracted dimension.
+    pub k: usize,
+    /// A is stored k×m (transposed).
+    pub a_trans: bool,
+    /// B is stored n×k (transposed).
+    pub b_trans: bool,
+    /// C was accumulated into (C += A·B) rather than overwritten.
+    pub accumulate: bool,
+    /// The parallel lane (thread) that ran it.
+    pub lane: usize,
+    /// The parallel phase (incremented at every join) in which it ran.
+    pub phase: usize,
+    /// Addresses of the operands (A, B, C), so a replay can reproduce which products share a
+    /// buffer (and so the update's cache behaviour), not just their shapes.
+    pub buffers: [usize; 3],
+}
+
+impl GemmCall {
+    /// Floating-point operations of the product (2·m·n·k).
+    pub fn flops(&self) -> f64 {
+        2.0 * (self.m * self.n * self.k) as f64
+    }
+}
+
+static RECORDING: AtomicBool = AtomicBool::new(false);
+static PHASE: AtomicUsize = AtomicUsize::new(0);
+static RECORD: Mutex<Vec<GemmCall>> = Mutex::new(Vec::new());
+
+thread_local! {
+    static LANE: Cell<usize> = const { Cell::new(0) };
+}
+
+/// Start recording every product made by this module (process-wide), clearing the log.
+pub fn start_recording() {
+    if let Ok(mut log) = RECORD.lock() {
+        log.clear();
+    }
+    PHASE.store(0, Ordering::SeqCst);
+    RECORDING.store(true, Ordering::SeqCst);
+}
+
+/// Stop recording and return the log.
+pub fn stop_recording() -> Vec<GemmCall> {
+    RECORDING.store(false, Ordering::SeqCst);
+    RECORD.lock().map(|mut log| std::mem::take(&mut *log)).unwrap_or_default()
+}
+
+pub(crate) fn recording() -> bool {
+    RECORDING.load(Ordering::Relaxed)
+}
+
+/// Mark the start of a new parallel phase (called by [`super::parallel::Parallel::join`]).
+pub(crate) fn next_phase() {
+    PHASE.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Set this thread's lane id for the recorder.
+pub(crate) fn set_lane(lane: usize) {
+    LANE.with(|l| l.set(lane));
+}
+
+/// C (m×n) = op(A)·op(B), or C += op(A)·op(B) when `accumulate`.
+///
+/// # Shapes
+/// `a` holds op(A) as m×k row-major, or k×m when `a_trans`; `b` holds op(B) as k×n, or n×k when
+/// `b_trans`; `c` is m×n row-major. Lengths are checked (a mismatch is an internal bug and panics
+/// before any unsafe access).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    a_trans: bool,
+    b: &[f32],
+    b_trans: bool,
+    c: &mut [f32],
+    accumulate: bool,
+) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
+    if recording() {
+        let call = GemmCall {
+            m,
+            n,
+            k,
+            a_trans,
+            b_trans,
+            accumulate,
+            lane: LANE.with(|l| l.get()),
+            phase: PHASE.load(Ordering::Relaxed),
+            buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
+        };
+        if let Ok(mut log) = RECORD.lock() {
+            log.push(call);
+        }
+    }
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c[..m * n].fill(0.0);
+        }
+        return;
+    }
+    // Strides (column stride, row stride) of each operand as a row-major view.
+    let (a_cs, a_rs) = if a_trans { (m as isize, 1) } else { (1, k as isize) };
+    let (b_cs, b_rs) = if b_trans { (k as isize, 1) } else { (1, n as isize) };
+    // SAFETY: the lengths were checked above; the strides address exactly the m×k, k×n and m×n
+    // row-major (or transposed) blocks at the start of each slice; `c` does not alias `a` or `b`
+    // (it is borrowed mutably).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            1.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// A recorded product and the indices of its A, B and C buffers in a replay.
+type BufferedCall = (GemmCall, [usize; 3]);
+
+/// Replay recorded products alone: the "GEMM-only" time of an update.
+///
+/// Each product runs with its recorded shape and transposes, on buffers that reproduce the
+/// update's sharing (two products that read the same matrix in the update read the same buffer
+/// here), so the replay has the update's cache footprint and only the non-GEMM work is missing.
+/// Phases run in order; within a phase, lane 0 and lane 1 run in parallel on the given
+/// [`super::parallel::Parallel`], as they did in the update.
+pub struct GemmReplay {
+    /// Per phase, per lane: (call, index of its A, B and C buffers).
+    phases: Vec<[Vec<BufferedCall>; 2]>,
+    buffers: Vec<RwLock<Vec<f32>>>,
+}
+
+impl GemmReplay {
+    /// Prepare a replay of `calls` (from [`stop_recording`]).
+    pub fn new(calls: &[GemmCall]) -> Self {
+        use std::collections::BTreeMap;
+        // Distinct operand addresses → buffer index and the largest extent used.
+        let mut index_of: BTreeMap<usize, usize> = BTreeMap::new();
+        let mut sizes: Vec<usize> = Vec::new();
+        let mut phase_index: BTreeMap<usize, usize> = BTreeMap::new();
+        let mut phases: Vec<[Vec<BufferedCall>; 2]> = Vec::new();
+        for call in calls {
+            let extents = [call.m * call.k, call.k * call.n, call.m * call.n];
+            let mut ids = [0; 3];
+            for (slot, (&addr, &len)) in call.buffers.iter().zip(&extents).enumerate() {
+                let next = index_of.len();
+                let id = *index_of.entry(addr).or_insert(next);
+                if id == sizes.len() {
+                    sizes.push(0);
+                }
+                sizes[id] = sizes[id].max(len);
+                ids[slot] = id;
+            }
+            let next = phase_index.len();
+            let p = *phase_index.entry(call.phase).or_insert(next);
+            if p == phases.len() {
+                phases.push([Vec::new(), Vec::new()]);
+            }
+            phases[p][call.lane.min(1)].push((*call, ids));
+        }
+        // Ordinary non-zero contents (no denormal or NaN paths in the kernels).
+        let buffers = sizes
+            .iter()
+            .map(|&len| RwLock::new((0..len).map(|i| 0.1 * (((i * 7919) % 1000) as f32 / 1000.0 - 0.5)).collect()))
+            .collect();
+        Self { phases, buffers }
+    }
+
+    /// Total floating-point operations of one replay.
+    pub fn flops(&self) -> f64 {
+        self.phases.iter().flat_map(|p| p.iter().flatten()).map(|(c, _)| c.flops()).sum()
+    }
+
+    /// Number of products in one replay.
+    pub fn len(&self) -> usize {
+        self.phases.iter().map(|p| p[0].len() + p[1].len()).sum()
+    }
+
+    /// Whether there is nothing to replay.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Run every recorded product once.
+    pub fn run(&mut self, parallel: &super::parallel::Parallel) {
+        let (buffers, phases) = (&self.buffers, &self.phases);
+        parallel.install(|| {
+            for [lane0, lane1] in phases {
+                if lane1.is_empty() {
+                    run_calls(lane0, buffers);
+                } else {
+                    parallel.join(|| run_calls(lane0, buffers), || run_calls(lane1, buffers));
+                }
+            }
+        });
+    }
+}
+
+/// Run products on the shared buffer table: read locks on A and B, a write lock on C (the update
+/// had the two lanes of a phase write disjoint buffers, so the locks never wait).
+fn run_calls(calls: &[BufferedCall], buffers: &[RwLock<Vec<f32>>]) {
+    for (g, [a, b, c]) in calls {
+        if c == a || c == b {
+            continue; // never happens: a product does not write what it reads
+        }
+        let (Ok(a), Ok(b), Ok(mut c)) = (buffers[*a].read(), buffers[*b].read(), buffers[*c].write()) else {
+            continue;
+        };
+        gemm(g.m, g.n, g.k, &a, g.a_trans, &b, g.b_trans, &mut c, g.accumulate);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(m: usize, n: usize, k: usize, a: &[f32], at: bool, b: &[f32], bt: bool) -> Vec<f32> {
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                let mut s = 0.0;
+                for p in 0..k {
+                    let x = if at { a[p * m + i] } else { a[i * k + p] };
+                    let y = if bt { b[j * k + p] } else { b[p * n + j] };
+                    s += x * y;
+                }
+                c[i * n + j] = s;
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn all_transpose_combinations_match_a_naive_product() {
+        let (m, n, k) = (5, 3, 4);
+        let a: Vec<f32> = (0..m * k).map(|i| i as f32 * 0.25 - 1.0).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| 0.5 - i as f32 * 0.125).collect();
+        for at in [false, true] {
+            for bt in [false, true] {
+                let mut c = vec![1.0; m * n];
+                gemm(m, n, k, &a, at, &b, bt, &mut c, false);
+                let want = naive(m, n, k, &a, at, &b, bt);
+                for (x, y) in c.iter().zip(&want) {
+                    assert!((x - y).abs() < 1e-5, "at={at} bt={bt}: {x} vs {y}");
+                }
+                // accumulate adds onto C
+                gemm(m, n, k, &a, at, &b, bt, &mut c, true);
+                for (x, y) in c.iter().zip(&want) {
+                    assert!((x - 2.0 * y).abs() < 1e-5);
+                }
+            }
+        }
+    }
+}

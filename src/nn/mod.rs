@@ -1,0 +1,43 @@
+//! Networks, optimiser and the training hot path.
+//!
+//! | item | what |
+//! |---|---|
+//! | [`Mlp`] | a fully connected network over one flat parameter buffer, with an explicit backward pass |
+//! | [`SquashedGaussianActor`] | SAC's tanh-squashed Gaussian policy |
+//! | [`CriticNet`], [`TwinQ`] | a network with a Polyak target copy; SAC's clipped double Q |
+//! | [`GaussianSafetyCritic`] | WCSAC's Gaussian cost critic (mean + variance, W2 loss, CVaR) |
+//! | [`Adam`] | fused Adam over a flat buffer, with checkpointable state |
+//! | [`polyak()`] | target-network averaging |
+//! | [`Parallel`] | two lanes for independent networks; flush-to-zero for training threads |
+//! | [`gemm`] | candle's GEMM kernel called directly, with a recorder for GEMM-only references |
+//!
+//! ## Why the hot path does not build a candle graph
+//! The networks here are small (256×256) and the batches short (256 rows), so a candle graph
+//! spends most of an update outside the matrix products: ~20 allocating tensor ops per layer,
+//! gradient accumulation into fresh zeros, bias gradients by a strided reduction, ReLU masks by
+//! a comparison op, and an optimiser of a dozen tensor ops per parameter
+//! (`../shared/reference/performance.md`: 7.5 ms per twin-Q update against 1.8 ms for its
+//! GEMMs). So the update runs the same GEMM kernel candle uses, over preallocated buffers, with
+//! a hand-written backward pass that is checked against candle's autograd in the tests of every
+//! module here and end to end in `tests/fast_path_numerics.rs`. Candle remains the interface:
+//! every network exports and imports named candle tensors (safetensors checkpoints), runs as a
+//! differentiable candle graph ([`Mlp::forward_tensor`], [`GaussianSafetyCritic::cvar`]), and
+//! the plain candle-nn implementation of the updates lives in [`mod@reference`].
+
+pub mod actor;
+pub mod adam;
+pub mod critic;
+pub mod gemm;
+pub mod mlp;
+pub mod parallel;
+pub mod polyak;
+pub mod reference;
+pub mod safety_critic;
+
+pub use actor::{ActorSample, LogStdBounds, SquashedGaussianActor};
+pub use adam::{Adam, AdamConfig, AdamState};
+pub use critic::{CriticNet, TwinQ, concat_rows, mse_grad, soft_bellman_target};
+pub use mlp::{Activation, Mlp, MlpSpec, Tape};
+pub use parallel::{Parallel, denormals_flushed, flush_denormals};
+pub use polyak::polyak;
+pub use safety_critic::{GaussianSafetyCritic, SafetyCriticConfig, SafetyCriticLosses};

@@ -8,7 +8,7 @@
 //! Kingma & Ba (2015) Algorithm 1:
 //! m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²; θ ← θ − lr·(m/(1−β₁ᵗ)) / (√(v/(1−β₂ᵗ)) + ε).
 
-use super::Parallel;
+use super::{Parallel, kernels};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 
@@ -141,8 +141,7 @@ impl Adam {
                 grads.len()
             )));
         }
-        // g·0 is NaN exactly when g is NaN or ±inf; the sum vectorises (no early exit).
-        if grads.iter().fold(0.0f32, |acc, g| acc + g * 0.0) != 0.0 {
+        if !kernels::all_finite(grads) {
             let index = grads.iter().position(|g| !g.is_finite()).unwrap_or(0);
             return Err(Error::NonFinite {
                 step: self.state.t,
@@ -155,7 +154,7 @@ impl Adam {
         let bias1 = 1.0 - c.beta1.powi(t);
         let bias2 = 1.0 - c.beta2.powi(t);
         // θ −= lr/bias1 · m / (√v/√bias2 + ε)
-        let k = Kernel {
+        let k = kernels::AdamStep {
             b1: c.beta1 as f32,
             b2: c.beta2 as f32,
             step_size: (c.lr / bias1) as f32,
@@ -170,33 +169,11 @@ impl Adam {
                 let (g0, g1) = grads.split_at(half);
                 let (m0, m1) = m.split_at_mut(half);
                 let (v0, v1) = v.split_at_mut(half);
-                p.join(|| k.apply(p0, g0, m0, v0), || k.apply(p1, g1, m1, v1));
+                p.join(|| kernels::adam(k, p0, g0, m0, v0), || kernels::adam(k, p1, g1, m1, v1));
             }
-            _ => k.apply(params, grads, m, v),
+            _ => kernels::adam(k, params, grads, m, v),
         }
         Ok(())
-    }
-}
-
-/// The per-element Adam update with the step's constants.
-#[derive(Clone, Copy)]
-struct Kernel {
-    b1: f32,
-    b2: f32,
-    step_size: f32,
-    inv_sqrt_bias2: f32,
-    eps: f32,
-}
-
-impl Kernel {
-    #[inline]
-    fn apply(&self, params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32]) {
-        let Kernel { b1, b2, step_size, inv_sqrt_bias2, eps } = *self;
-        for (((p, g), m), v) in params.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= step_size * *m / (v.sqrt() * inv_sqrt_bias2 + eps);
-        }
     }
 }
 

@@ -274,21 +274,26 @@ mod tests {
 
     #[test]
     fn all_transpose_combinations_match_a_naive_product() {
-        let (m, n, k) = (5, 3, 4);
-        let a: Vec<f32> = (0..m * k).map(|i| i as f32 * 0.25 - 1.0).collect();
-        let b: Vec<f32> = (0..k * n).map(|i| 0.5 - i as f32 * 0.125).collect();
+        for (m, n, k) in [(5, 3, 4), (37, 2, 19), (9, 33, 3), (20, 24, 30), (1, 12, 17)] {
+            check_shape(m, n, k);
+        }
+    }
+
+    fn check_shape(m: usize, n: usize, k: usize) {
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.61).cos()).collect();
         for at in [false, true] {
             for bt in [false, true] {
                 let mut c = vec![1.0; m * n];
                 gemm(m, n, k, &a, at, &b, bt, &mut c, false);
                 let want = naive(m, n, k, &a, at, &b, bt);
                 for (x, y) in c.iter().zip(&want) {
-                    assert!((x - y).abs() < 1e-5, "at={at} bt={bt}: {x} vs {y}");
+                    assert!((x - y).abs() < 1e-4, "{m}x{n}x{k} at={at} bt={bt}: {x} vs {y}");
                 }
                 // accumulate adds onto C
                 gemm(m, n, k, &a, at, &b, bt, &mut c, true);
                 for (x, y) in c.iter().zip(&want) {
-                    assert!((x - 2.0 * y).abs() < 1e-5);
+                    assert!((x - 2.0 * y).abs() < 2e-4, "{m}x{n}x{k} at={at} bt={bt} accumulate");
                 }
             }
         }

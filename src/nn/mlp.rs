@@ -16,6 +16,7 @@
 
 use super::Parallel;
 use super::gemm::gemm;
+use super::kernels;
 use crate::envs::Rng;
 use crate::{Error, Result};
 use candle_core::{Device, Tensor};
@@ -194,30 +195,8 @@ impl Mlp {
             let w = &self.params[layer.weight..layer.bias];
             let b = &self.params[layer.bias..layer.bias + layer.output];
             gemm(batch, layer.output, layer.input, input, false, w, true, out, false);
-            let hidden = l < n_hidden;
-            match (hidden, self.spec.activation) {
-                (true, Activation::Relu) => {
-                    for row in out.chunks_exact_mut(layer.output) {
-                        for (v, bias) in row.iter_mut().zip(b) {
-                            *v = (*v + bias).max(0.0);
-                        }
-                    }
-                }
-                (true, Activation::Tanh) => {
-                    for row in out.chunks_exact_mut(layer.output) {
-                        for (v, bias) in row.iter_mut().zip(b) {
-                            *v = (*v + bias).tanh();
-                        }
-                    }
-                }
-                (false, _) => {
-                    for row in out.chunks_exact_mut(layer.output) {
-                        for (v, bias) in row.iter_mut().zip(b) {
-                            *v += bias;
-                        }
-                    }
-                }
-            }
+            let activation = (l < n_hidden).then_some(self.spec.activation);
+            kernels::bias_activation(out, b, activation);
         }
         &tape.output
     }
@@ -292,12 +271,7 @@ impl Mlp {
             let param_grad = |g: &mut [f32]| {
                 let (gw, gb) = g[layer.weight..layer.bias + layer.output].split_at_mut(layer.input * layer.output);
                 gemm(layer.output, layer.input, batch, dz, true, input, false, gw, false);
-                gb.fill(0.0);
-                for row in dz.chunks_exact(layer.output) {
-                    for (acc, v) in gb.iter_mut().zip(row) {
-                        *acc += v;
-                    }
-                }
+                kernels::column_sums(dz, gb);
             };
             if l == 0 {
                 // The first layer's input gradient is ∂L/∂x itself (no activation below it).
@@ -325,17 +299,8 @@ impl Mlp {
                 next.resize(batch * layer.input, 0.0);
                 gemm(batch, layer.input, layer.output, dz, false, w, false, next, false);
                 match activation {
-                    Activation::Relu => {
-                        // A select, not a branch, so the loop vectorises (the mask is ~50% random).
-                        for (d, &hv) in next.iter_mut().zip(h.iter()) {
-                            *d = if hv > 0.0 { *d } else { 0.0 };
-                        }
-                    }
-                    Activation::Tanh => {
-                        for (d, &hv) in next.iter_mut().zip(h.iter()) {
-                            *d *= 1.0 - hv * hv;
-                        }
-                    }
+                    Activation::Relu => kernels::relu_mask(next, h),
+                    Activation::Tanh => kernels::tanh_mask(next, h),
                 }
             };
             match (grads.as_deref_mut(), parallel) {
@@ -423,7 +388,7 @@ impl Mlp {
 
     /// Whether every parameter is finite.
     pub fn is_finite(&self) -> bool {
-        self.params.iter().fold(0.0f32, |acc, p| acc + p * 0.0) == 0.0
+        kernels::all_finite(&self.params)
     }
 }
 

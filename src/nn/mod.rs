@@ -28,6 +28,7 @@ pub mod actor;
 pub mod adam;
 pub mod critic;
 pub mod gemm;
+pub mod kernels;
 pub mod mlp;
 pub mod parallel;
 pub mod polyak;

@@ -12,8 +12,5 @@
 /// ```
 pub fn polyak(target: &mut [f32], online: &[f32], tau: f32) {
     debug_assert_eq!(target.len(), online.len());
-    let keep = 1.0 - tau;
-    for (t, o) in target.iter_mut().zip(online) {
-        *t = keep * *t + tau * o;
-    }
+    super::kernels::polyak(target, online, 1.0 - tau, tau);
 }

@@ -71,21 +71,26 @@ struct Scratch {
     action: Vec<f32>,
 }
 
-/// Everything of a [`Sac`] that is not a network weight, for checkpoints.
+/// Everything of a [`Sac`] that is not a tensor, for a checkpoint's sidecar (the weights and
+/// the optimiser moments go into safetensors: [`Sac::checkpoint_tensors`]).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SacState {
     /// The configuration the learner was built with.
     pub config: SacConfig,
+    /// Observation and action widths.
+    pub dims: (usize, usize),
     /// Updates done.
     pub updates: u64,
     /// The learner's noise generator.
     pub rng: Rng,
     /// The entropy temperature.
     pub temperature: TemperatureState,
-    /// Adam states by network name (`actor`, `q1`, `q2`, `cost_mean`, `cost_variance`).
-    pub optimizers: Vec<(String, crate::nn::AdamState)>,
+    /// Adam step counts by network (`actor`, `q1`, `q2`, `cost_mean`, `cost_variance`).
+    pub adam_steps: Vec<(String, u64)>,
     /// The multiplier, with a constraint.
     pub lagrange: Option<crate::lagrange::LagrangeState>,
+    /// The per-step cost target d̄, with a constraint.
+    pub cost_target: Option<f64>,
 }
 
 impl Sac {
@@ -233,6 +238,119 @@ impl Sac {
             s.action = sample.action;
         }
         Ok(s.action.clone())
+    }
+
+    /// The learner's networks by checkpoint name, with their Adam optimisers.
+    fn named_nets(&self) -> Vec<(&'static str, &crate::nn::Mlp, Option<&crate::nn::Mlp>, &crate::nn::Adam)> {
+        let mut out = vec![("actor", &self.actor.net, None, self.actor.adam())];
+        let mut critics = vec![("q1", &self.critic.q1), ("q2", &self.critic.q2)];
+        if let Some(c) = &self.constraint {
+            critics.push(("cost_mean", &c.critic.mean));
+            if let Some(v) = &c.critic.variance {
+                critics.push(("cost_variance", v));
+            }
+        }
+        for (name, net) in critics {
+            out.push((name, &net.online, Some(&net.target), net.adam()));
+        }
+        out
+    }
+
+    /// Every tensor of the learner for a checkpoint: `actor.*`, `{q1,q2,cost_mean,cost_variance}.{online,target}.*`
+    /// and the Adam moments `adam.{net}.m` / `adam.{net}.v`.
+    pub fn checkpoint_tensors(&self) -> Result<Vec<(String, candle_core::Tensor)>> {
+        let dev = candle_core::Device::Cpu;
+        let mut out = Vec::new();
+        for (name, online, target, adam) in self.named_nets() {
+            match target {
+                None => out.extend(online.tensors(name)?),
+                Some(t) => {
+                    out.extend(online.tensors(&format!("{name}.online"))?);
+                    out.extend(t.tensors(&format!("{name}.target"))?);
+                }
+            }
+            let st = adam.state();
+            out.push((format!("adam.{name}.m"), candle_core::Tensor::from_slice(&st.m, st.m.len(), &dev)?));
+            out.push((format!("adam.{name}.v"), candle_core::Tensor::from_slice(&st.v, st.v.len(), &dev)?));
+        }
+        Ok(out)
+    }
+
+    /// The non-tensor state for a checkpoint's sidecar.
+    pub fn state(&self) -> SacState {
+        SacState {
+            config: self.config.clone(),
+            dims: (self.obs_dim, self.act_dim),
+            updates: self.updates,
+            rng: self.rng.clone(),
+            temperature: self.temperature.state(),
+            adam_steps: self.named_nets().into_iter().map(|(n, _, _, a)| (n.to_string(), a.state().t)).collect(),
+            lagrange: self.constraint.as_ref().map(|c| c.lagrange.state()),
+            cost_target: self.constraint.as_ref().map(|c| c.target),
+        }
+    }
+
+    /// Whether every parameter of every network is finite.
+    pub fn is_finite(&self) -> bool {
+        self.named_nets().iter().all(|(_, o, t, _)| o.is_finite() && t.is_none_or(|t| t.is_finite()))
+    }
+
+    /// Rebuild a learner from a checkpoint: `state` from the sidecar, `tensors` from
+    /// safetensors. Shapes, names and finiteness are checked; any mismatch is an error naming
+    /// the tensor, and nothing half-loaded is returned.
+    pub fn from_checkpoint(
+        state: SacState,
+        tensors: &std::collections::HashMap<String, candle_core::Tensor>,
+        obs_space: &BoxSpace,
+        act_space: &BoxSpace,
+        episode_length: Option<usize>,
+    ) -> Result<Self> {
+        if state.dims != (obs_space.dim(), act_space.dim()) {
+            return Err(Error::Checkpoint(format!(
+                "the checkpoint's learner has obs/act dims {:?}, the environment {:?}",
+                state.dims,
+                (obs_space.dim(), act_space.dim())
+            )));
+        }
+        let mut sac = Self::new(state.config.clone(), obs_space, act_space, episode_length, 0)?;
+        let steps: std::collections::HashMap<String, u64> = state.adam_steps.iter().cloned().collect();
+        let load_adam = |adam: &mut crate::nn::Adam, name: &str| -> Result<()> {
+            let n = adam.state().m.len();
+            let t = *steps.get(name).ok_or_else(|| Error::Checkpoint(format!("no Adam step count for {name}")))?;
+            adam.set_state(crate::nn::AdamState {
+                m: crate::checkpoint::vector(tensors, &format!("adam.{name}.m"), n)?,
+                v: crate::checkpoint::vector(tensors, &format!("adam.{name}.v"), n)?,
+                t,
+            })
+        };
+        sac.actor.load_tensors("actor", tensors)?;
+        load_adam(sac.actor.adam_mut(), "actor")?;
+        let c = sac.constraint.as_mut();
+        let mut critics: Vec<(&str, &mut CriticNet)> = vec![("q1", &mut sac.critic.q1), ("q2", &mut sac.critic.q2)];
+        if let Some(c) = c {
+            critics.push(("cost_mean", &mut c.critic.mean));
+            if let Some(v) = c.critic.variance.as_mut() {
+                critics.push(("cost_variance", v));
+            }
+        }
+        for (name, net) in critics {
+            net.load_tensors(name, tensors)?;
+            load_adam(net.adam_mut(), name)?;
+        }
+        sac.temperature.set_state(state.temperature)?;
+        match (sac.constraint.as_mut(), state.lagrange) {
+            (Some(c), Some(l)) => {
+                c.lagrange.set_state(l)?;
+                if let Some(t) = state.cost_target {
+                    c.target = t;
+                }
+            }
+            (None, None) => {}
+            _ => return Err(Error::Checkpoint("the checkpoint's constraint does not match its configuration".into())),
+        }
+        sac.rng = state.rng;
+        sac.updates = state.updates;
+        Ok(sac)
     }
 
     /// One gradient step on `batch` (see the type's documentation for the order).

@@ -1,0 +1,142 @@
+//! The elementwise and small-matrix kernels of the hot path, compiled twice: for the baseline
+//! x86-64 target and for AVX2, chosen at run time (the crate is built for a generic target, so
+//! without this its own loops would use 4-wide SSE2 while the GEMMs use 8-wide AVX2).
+//!
+//! The kernels never rely on the compiler to reassociate floating-point sums: reductions keep
+//! eight explicit lanes, so both builds give bit-identical results. No fused multiply-add is
+//! used, for the same reason.
+
+/// Run `$body` (an expression using only inlined code) in a function compiled with AVX2 when
+/// the CPU has it, and in the baseline build otherwise.
+macro_rules! dispatch {
+    ($name:ident ( $($arg:ident : $ty:ty),* ) $body:block) => {
+        dispatch!($name ( $($arg : $ty),* ) -> () $body)
+    };
+    ($name:ident ( $($arg:ident : $ty:ty),* ) -> $ret:ty $body:block) => {{
+        #[inline(always)]
+        fn body($($arg: $ty),*) -> $ret $body
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2($($arg: $ty),*) -> $ret { body($($arg),*) }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                return unsafe { avx2($($arg),*) };
+            }
+        }
+        body($($arg),*)
+    }};
+}
+
+/// `out[i, j] = act(out[i, j] + bias[j])` for each row of `out` (width `bias.len()`), with
+/// `relu` (max(0, ·)), `tanh`, or the identity.
+pub fn bias_activation(out: &mut [f32], bias: &[f32], activation: Option<super::Activation>) {
+    match activation {
+        Some(super::Activation::Relu) => bias_relu(out, bias),
+        Some(super::Activation::Tanh) => {
+            for row in out.chunks_exact_mut(bias.len()) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v = (*v + b).tanh();
+                }
+            }
+        }
+        None => bias_add(out, bias),
+    }
+}
+
+fn bias_relu(out: &mut [f32], bias: &[f32]) {
+    dispatch!(bias_relu(out: &mut [f32], bias: &[f32]) {
+        for row in out.chunks_exact_mut(bias.len()) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v = (*v + b).max(0.0);
+            }
+        }
+    });
+}
+
+fn bias_add(out: &mut [f32], bias: &[f32]) {
+    dispatch!(bias_add(out: &mut [f32], bias: &[f32]) {
+        for row in out.chunks_exact_mut(bias.len()) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v += b;
+            }
+        }
+    });
+}
+
+/// `d = h > 0 ? d : 0` (the ReLU derivative through the post-activation `h`), as a select so it
+/// vectorises (the mask is ~50% random: a branch would mispredict).
+pub fn relu_mask(d: &mut [f32], h: &[f32]) {
+    dispatch!(relu_mask(d: &mut [f32], h: &[f32]) {
+        for (d, &hv) in d.iter_mut().zip(h) {
+            *d = if hv > 0.0 { *d } else { 0.0 };
+        }
+    });
+}
+
+/// `d *= 1 − h²` (the tanh derivative through the post-activation `h`).
+pub fn tanh_mask(d: &mut [f32], h: &[f32]) {
+    dispatch!(tanh_mask(d: &mut [f32], h: &[f32]) {
+        for (d, &hv) in d.iter_mut().zip(h) {
+            *d *= 1.0 - hv * hv;
+        }
+    });
+}
+
+/// `sums[j] = Σ_i rows[i, j]` (column sums; the bias gradient).
+pub fn column_sums(rows: &[f32], sums: &mut [f32]) {
+    dispatch!(column_sums(rows: &[f32], sums: &mut [f32]) {
+        sums.fill(0.0);
+        for row in rows.chunks_exact(sums.len()) {
+            for (acc, v) in sums.iter_mut().zip(row) {
+                *acc += v;
+            }
+        }
+    });
+}
+
+/// Whether every value is finite: an integer OR over the exponent bits, which vectorises (a
+/// float sum would be a serial chain of ~4 cycles per element).
+pub fn all_finite(values: &[f32]) -> bool {
+    dispatch!(all_finite(values: &[f32]) -> bool {
+        const EXPONENT: u32 = 0x7f80_0000;
+        values.iter().fold(0u32, |acc, v| acc | u32::from(v.to_bits() & EXPONENT == EXPONENT)) == 0
+    })
+}
+
+/// The Adam step's constants.
+#[derive(Clone, Copy, Debug)]
+pub struct AdamStep {
+    /// β₁.
+    pub b1: f32,
+    /// β₂.
+    pub b2: f32,
+    /// lr/(1 − β₁ᵗ).
+    pub step_size: f32,
+    /// 1/√(1 − β₂ᵗ).
+    pub inv_sqrt_bias2: f32,
+    /// ε.
+    pub eps: f32,
+}
+
+/// One Adam step over aligned slices: m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g²,
+/// p ← p − step_size·m/(√v·inv_sqrt_bias2 + ε).
+pub fn adam(k: AdamStep, params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32]) {
+    dispatch!(adam(k: AdamStep, params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let AdamStep { b1, b2, step_size, inv_sqrt_bias2, eps } = k;
+        for (((p, g), m), v) in params.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= step_size * *m / (v.sqrt() * inv_sqrt_bias2 + eps);
+        }
+    });
+}
+
+/// `target ← keep·target + tau·online`.
+pub fn polyak(target: &mut [f32], online: &[f32], keep: f32, tau: f32) {
+    dispatch!(polyak(target: &mut [f32], online: &[f32], keep: f32, tau: f32) {
+        for (t, o) in target.iter_mut().zip(online) {
+            *t = keep * *t + tau * o;
+        }
+    });
+}

@@ -6,6 +6,8 @@
 //! | SAC-Lagrangian | [`sac`] + [`wcsac::ConstraintConfig`] with `RiskMeasure::Expectation` | expected cost |
 //! | WCSAC (Yang et al. 2021) | [`sac`] + [`wcsac::ConstraintConfig`] with `RiskMeasure::Cvar` | CVaR of cost |
 //! | Sauté SAC (Sootla et al. 2022) | [`sac`] on `envs::Saute<E>` | budget in the state |
+//! | CPO (Achiam et al. 2017) | [`cpo`] | expected cost, trust region |
 
+pub mod cpo;
 pub mod sac;
 pub mod wcsac;

@@ -1,0 +1,1 @@
+//! CPO (placeholder: being implemented).

@@ -109,3 +109,13 @@ fn wcsac_fast_path_matches_candle_autograd() {
     eprintln!("{r:?}");
     assert_close(&r, k);
 }
+
+#[test]
+fn wcsac_with_the_mse_variance_loss_matches_candle_autograd() {
+    let k = 25;
+    let mut c = ConstraintConfig::wcsac(0.1, 5.0).expect("cfg");
+    c.variance_loss = tailsafe::nn::VarianceLoss::Mse;
+    let r = compare(small(Some(c)), k);
+    eprintln!("{r:?}");
+    assert_close(&r, k);
+}

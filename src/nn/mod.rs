@@ -41,4 +41,4 @@ pub use critic::{CriticNet, TwinQ, concat_rows, mse_grad, soft_bellman_target};
 pub use mlp::{Activation, Mlp, MlpSpec, Tape};
 pub use parallel::{Parallel, denormals_flushed, flush_denormals};
 pub use polyak::polyak;
-pub use safety_critic::{GaussianSafetyCritic, SafetyCriticConfig, SafetyCriticLosses};
+pub use safety_critic::{GaussianSafetyCritic, SafetyCriticConfig, SafetyCriticLosses, VarianceLoss};

@@ -125,6 +125,7 @@ pub struct CandleSac {
     cost_mean: Option<CandleCritic>,
     cost_var: Option<CandleCritic>,
     coefficient: f64,
+    variance_mse: bool,
     log_alpha: Var,
     alpha_opt: Option<AdamW>,
     target_entropy: f64,
@@ -157,6 +158,7 @@ impl CandleSac {
         };
         let (mut cost_mean, mut cost_var, mut lambda_raw, mut lambda_opt) = (None, None, None, None);
         let (mut coefficient, mut cost_target, mut damping, mut cost_gamma) = (0.0, 0.0, 0.0, 0.99);
+        let mut variance_mse = false;
         if let (Some(c), Some(ccfg)) = (&sac.constraint, &cfg.constraint) {
             let lr = ccfg.lr.unwrap_or(cfg.critic_lr);
             cost_mean = Some(CandleCritic::new(&c.critic.mean, lr)?);
@@ -172,6 +174,7 @@ impl CandleSac {
             cost_target = c.target;
             damping = c.damping;
             cost_gamma = ccfg.cost_gamma;
+            variance_mse = ccfg.variance_loss == super::VarianceLoss::Mse;
         }
         Ok(Self {
             actor,
@@ -181,6 +184,7 @@ impl CandleSac {
             cost_mean,
             cost_var,
             coefficient,
+            variance_mse,
             log_alpha,
             alpha_opt,
             target_entropy,
@@ -263,10 +267,16 @@ impl CandleSac {
                 let vc_next = Self::variance(&cv.target.forward(&x_next)?)?;
                 let inner =
                     ((((&cost * &qc_next)? * (2.0 * g))? + (&vc_next * (g * g))?)? + (qc_next.sqr()? * (g * g))?)?;
-                let vc_t = ((cost.sqr()? + (&not_done * inner)?)? - qc.sqr()?)?
-                    .clamp(super::safety_critic::VARIANCE_MIN, super::safety_critic::VARIANCE_MAX)?
-                    .detach();
-                let w2 = (((&vc + &vc_t)? - ((&vc * &vc_t)?.sqrt()? * 2.0)?)?.mean_all()? * 0.5)?;
+                let vc_t = ((cost.sqr()? + (&not_done * inner)?)? - qc.sqr()?)?;
+                let w2 = if self.variance_mse {
+                    let vc_t =
+                        vc_t.clamp(-super::safety_critic::VARIANCE_MAX, super::safety_critic::VARIANCE_MAX)?.detach();
+                    ((&vc - &vc_t)?.sqr()?.mean_all()? * 0.5)?
+                } else {
+                    let vc_t =
+                        vc_t.clamp(super::safety_critic::VARIANCE_MIN, super::safety_critic::VARIANCE_MAX)?.detach();
+                    (((&vc + &vc_t)? - ((&vc * &vc_t)?.sqrt()? * 2.0)?)?.mean_all()? * 0.5)?
+                };
                 risk = (&qc + (vc.sqrt()? * self.coefficient)?)?;
                 var_opt_loss = Some(w2);
             }

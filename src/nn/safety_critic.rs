@@ -9,7 +9,7 @@
 //! |---|---|
 //! | mean target | Q_c^T = c + γ(1 − d)·Q_c′(s′, a′) |
 //! | variance target (paper Eq. 8) | V_c^T = clip(c² + (1 − d)(2γc·Q_c′ + γ²V_c′ + γ²Q_c′²) − Q_c(s, a)², 1e-8, 1e8) |
-//! | loss (squared 2-Wasserstein) | ½·mean((Q_c − Q_c^T)²) + ½·mean(V_c + V_c^T − 2√(V_c V_c^T)) |
+//! | loss (squared 2-Wasserstein) | ½·mean((Q_c − Q_c^T)²) + ½·mean(V_c + V_c^T − 2√(V_c V_c^T)) ([`VarianceLoss`]) |
 //! | CVaR at tail fraction α (Eq. 9) | Γ_α = Q_c + k_α√V_c, k_α = φ(Φ⁻¹(α))/α |
 //!
 //! Q_c(s, a) in the variance target is the *online* critic at the buffer action (using
@@ -35,6 +35,24 @@ pub const VARIANCE_MIN: f32 = 1e-8;
 /// Upper clip of the variance (WCSAC).
 pub const VARIANCE_MAX: f32 = 1e8;
 
+/// The loss that fits the variance network to its targets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VarianceLoss {
+    /// The reference's squared 2-Wasserstein distance ½(V_c + V_c^T − 2√(V_c·V_c^T)), with the
+    /// target clipped to [1e-8, 1e8] (WCSAC `wc_sac/sac/wcsac.py`). Its minimiser over a
+    /// state's sampled targets is (E√V^T)², which is below E[V^T] when the target varies
+    /// between samples of one state, and the clip makes negative per-sample targets (common:
+    /// the target is an unbiased but noisy estimate of a variance) count as 1e-8: on stochastic
+    /// transitions the learned variance can be far from the true one (up to −75% on the chain
+    /// of `tests/safety_critic_chain.rs`).
+    #[default]
+    Wasserstein,
+    /// ½(V_c − V_c^T)² with the target unclipped, whose fixed point is E[V^T], the true
+    /// variance (given the mean critic). Not in the paper; offered because it is unbiased.
+    Mse,
+}
+
 /// Shape and optimiser of a [`GaussianSafetyCritic`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -48,6 +66,9 @@ pub struct SafetyCriticConfig {
     /// The risk measure the critic estimates: `Cvar { alpha }` trains the variance network,
     /// `Expectation` only the mean.
     pub risk: RiskMeasure,
+    /// How the variance network is fitted (default: the reference's W2 loss).
+    #[serde(default)]
+    pub variance_loss: VarianceLoss,
 }
 
 impl Default for SafetyCriticConfig {
@@ -59,6 +80,7 @@ impl Default for SafetyCriticConfig {
             adam: AdamConfig::with_lr(1e-3),
             gamma: 0.99,
             risk: RiskMeasure::cvar(0.5).unwrap_or(RiskMeasure::Expectation),
+            variance_loss: VarianceLoss::Wasserstein,
         }
     }
 }
@@ -102,6 +124,7 @@ pub struct GaussianSafetyCritic {
     /// The variance network (pre-softplus); `None` for [`RiskMeasure::Expectation`].
     pub variance: Option<CriticNet>,
     risk: RiskMeasure,
+    variance_loss: VarianceLoss,
     coefficient: f32,
     gamma: f32,
     obs_dim: usize,
@@ -159,6 +182,7 @@ impl GaussianSafetyCritic {
             mean,
             variance,
             risk: cfg.risk,
+            variance_loss: cfg.variance_loss,
             coefficient: cfg.risk.gaussian_coefficient() as f32,
             gamma: cfg.gamma as f32,
             obs_dim,
@@ -214,14 +238,25 @@ impl GaussianSafetyCritic {
                 // V_c^T = c² + (1 − d)(2γc·Q_c′ + γ²V_c′ + γ²Q_c′²) − Q_c(s, a)²  (paper Eq. 8)
                 let vt = c * c + mask * (2.0 * g * c * q_next[i] + g * g * v_next + g * g * q_next[i] * q_next[i])
                     - q[i] * q[i];
-                let vt = vt.clamp(VARIANCE_MIN, VARIANCE_MAX);
-                s.var_target[i] = vt;
                 let (v, slope) = variance_and_slope(raw[i]);
-                let root = (v * vt).sqrt();
-                losses.variance_loss += f64::from(v + vt - 2.0 * root);
                 losses.mean_variance += f64::from(v);
-                // ∂/∂V of ½(V + V^T − 2√(V·V^T)) = ½(1 − √(V^T/V))
-                s.d_var[i] = 0.5 * (1.0 - (vt / v).sqrt()) * slope / batch as f32;
+                match self.variance_loss {
+                    VarianceLoss::Wasserstein => {
+                        let vt = vt.clamp(VARIANCE_MIN, VARIANCE_MAX);
+                        s.var_target[i] = vt;
+                        let root = (v * vt).sqrt();
+                        losses.variance_loss += f64::from(v + vt - 2.0 * root);
+                        // ∂/∂V of ½(V + V^T − 2√(V·V^T)) = ½(1 − √(V^T/V))
+                        s.d_var[i] = 0.5 * (1.0 - (vt / v).sqrt()) * slope / batch as f32;
+                    }
+                    VarianceLoss::Mse => {
+                        let vt = vt.clamp(-VARIANCE_MAX, VARIANCE_MAX);
+                        s.var_target[i] = vt;
+                        let e = v - vt;
+                        losses.variance_loss += f64::from(e * e);
+                        s.d_var[i] = e * slope / batch as f32;
+                    }
+                }
             }
             losses.variance_loss *= 0.5 / batch as f64;
             losses.mean_variance /= batch as f64;

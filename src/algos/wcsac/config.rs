@@ -25,6 +25,9 @@ pub struct ConstraintConfig {
     pub hidden: Option<Vec<usize>>,
     /// Learning rate of the safety critic; `None` uses SAC's `critic_lr`.
     pub lr: Option<f64>,
+    /// How the variance network is fitted: the reference's W2 loss (default) or an unbiased MSE
+    /// (see [`crate::nn::VarianceLoss`]).
+    pub variance_loss: crate::nn::VarianceLoss,
     /// The Lagrange multiplier (reference: λ = softplus(ρ), ρ₀ = 0, Adam lr 0.05).
     pub lagrange: LagrangeConfig,
     /// `damp_s`: the actor uses the multiplier λ + damping·(Γ̄ − d̄), the modified differential
@@ -42,6 +45,7 @@ impl Default for ConstraintConfig {
             episode_length: None,
             hidden: None,
             lr: None,
+            variance_loss: crate::nn::VarianceLoss::Wasserstein,
             lagrange: LagrangeConfig::default(),
             damping: 10.0,
         }

@@ -45,6 +45,7 @@ impl CostConstraint {
             adam: AdamConfig::with_lr(cfg.lr.unwrap_or(sac_lr)),
             gamma: cfg.cost_gamma,
             risk: cfg.risk,
+            variance_loss: cfg.variance_loss,
         };
         Ok(Self {
             critic: GaussianSafetyCritic::new(obs_dim, act_dim, &critic_cfg, rng)?,

@@ -6,6 +6,8 @@ pub mod agent;
 pub mod algos;
 pub mod buffer;
 pub mod checkpoint;
+pub mod config;
+pub mod env;
 pub mod error;
 pub mod eval;
 pub mod lagrange;

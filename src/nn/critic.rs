@@ -1,7 +1,7 @@
 //! Critics: a trainable network with a Polyak target copy ([`CriticNet`]), and the twin Q
 //! critic of SAC built from two of them ([`TwinQ`]).
 
-use super::{Activation, Adam, AdamConfig, Mlp, MlpSpec, Tape, polyak};
+use super::{Activation, Adam, AdamConfig, Mlp, MlpSpec, Parallel, Tape, polyak};
 use crate::envs::Rng;
 use crate::{Error, Result};
 use candle_core::Tensor;
@@ -146,6 +146,33 @@ impl TwinQ {
     /// Two critics of the same shape, initialised from `rng` in turn.
     pub fn new(input: usize, hidden: &[usize], adam: AdamConfig, rng: &mut Rng) -> Result<Self> {
         Ok(Self { q1: CriticNet::new(input, hidden, adam, rng)?, q2: CriticNet::new(input, hidden, adam, rng)? })
+    }
+
+    /// One regression step of both critics towards targets `y`: forward, 0.5·MSE, backward and
+    /// Adam, Q₁ and Q₂ on the two lanes of `parallel`. Returns the summed loss. (SAC's update
+    /// does the same inside [`crate::algos::sac::Sac::update`], interleaved with its other steps.)
+    ///
+    /// # Shapes
+    /// `x`: `[batch, input]` (rows of `[obs, act]`); `y`: `[batch]`.
+    pub fn update(&mut self, x: &[f32], y: &[f32], parallel: &Parallel) -> Result<f64> {
+        let batch = y.len();
+        if x.len() != batch * self.q1.online.input_dim() {
+            return Err(Error::Shape(format!(
+                "x has {} values, not {batch} rows of {}",
+                x.len(),
+                self.q1.online.input_dim()
+            )));
+        }
+        let (q1, q2) = (&mut self.q1, &mut self.q2);
+        let step = |q: &mut CriticNet, name: &str| -> Result<f64> {
+            q.forward(x, batch);
+            let mut d = vec![0.0; batch];
+            let loss = mse_grad(q.output(), y, &mut d);
+            q.backward_step(x, &d, name)?;
+            Ok(loss)
+        };
+        let (a, b) = parallel.install(|| parallel.join(|| step(q1, "q1"), || step(q2, "q2")));
+        Ok(a? + b?)
     }
 }
 

@@ -114,6 +114,47 @@ impl CandleCritic {
     }
 }
 
+/// The Gaussian safety critic's update in plain candle-nn: mean and variance networks, the
+/// targets of WCSAC's Eq. 8 under `detach`, the W2 loss, `backward_step` on one AdamW each.
+pub struct CandleSafetyCritic {
+    mean: CandleCritic,
+    var: CandleCritic,
+    gamma: f64,
+}
+
+impl CandleSafetyCritic {
+    /// A copy of `critic`'s networks (which must have a variance network) with fresh AdamW.
+    pub fn from_critic(critic: &super::GaussianSafetyCritic, lr: f64, gamma: f64) -> Result<Self> {
+        let var = critic.variance.as_ref().ok_or_else(|| {
+            Error::InvalidArgument("the critic has no variance network (RiskMeasure::Expectation)".into())
+        })?;
+        Ok(Self { mean: CandleCritic::new(&critic.mean, lr)?, var: CandleCritic::new(var, lr)?, gamma })
+    }
+
+    /// One update; `x` = rows of `[obs, act]`, `x_next` = rows of `[next_obs, next_act]`,
+    /// `cost` and `terminated` `[batch]`.
+    pub fn update(&mut self, x: &Tensor, x_next: &Tensor, cost: &Tensor, terminated: &Tensor) -> Result<()> {
+        let g = self.gamma;
+        let n = cost.dims()[0];
+        let cost = cost.reshape((n, 1))?;
+        let not_done = (1.0 - terminated.reshape((n, 1))?)?;
+        let qc = self.mean.online.forward(x)?;
+        let qc_next = self.mean.target.forward(x_next)?;
+        let vc = CandleSac::variance(&self.var.online.forward(x)?)?;
+        let vc_next = CandleSac::variance(&self.var.target.forward(x_next)?)?;
+        let qc_t = (&cost + ((&not_done * &qc_next)? * g)?)?.detach();
+        let inner = ((((&cost * &qc_next)? * (2.0 * g))? + (&vc_next * (g * g))?)? + (qc_next.sqr()? * (g * g))?)?;
+        let vc_t = ((cost.sqr()? + (&not_done * inner)?)? - qc.sqr()?)?
+            .clamp(super::safety_critic::VARIANCE_MIN, super::safety_critic::VARIANCE_MAX)?
+            .detach();
+        let mean_loss = ((&qc - &qc_t)?.sqr()?.mean_all()? * 0.5)?;
+        let var_loss = (((&vc + &vc_t)? - ((&vc * &vc_t)?.sqrt()? * 2.0)?)?.mean_all()? * 0.5)?;
+        self.mean.opt.backward_step(&mean_loss)?;
+        self.var.opt.backward_step(&var_loss)?;
+        Ok(())
+    }
+}
+
 /// The complete SAC / SAC-Lagrangian / WCSAC update of [`Sac::update`] in plain candle-nn with
 /// autograd, started from a [`Sac`]'s current weights and driven by the same batches and
 /// reparameterisation noise.

@@ -1,0 +1,160 @@
+//! Configuration files: TOML with defaults and per-environment overrides.
+//!
+//! A file holds the sections of a run (every key optional; missing keys keep the `Default`
+//! of their struct, which cites its source) and, under `[env.<id>]`, the same sections again for
+//! one environment, merged over the base when that environment is chosen:
+//!
+//! ```toml
+//! [sac]                     # algos::sac::SacConfig
+//! hidden = [256, 256]
+//! [sac.constraint]          # algos::wcsac::ConstraintConfig (WCSAC / SAC-Lagrangian)
+//! risk = { kind = "cvar", alpha = 0.1 }
+//! cost_limit = 25.0
+//! [train]                   # train::TrainConfig
+//! total_steps = 100000
+//!
+//! [env.drone.sac]           # only when training on the drone
+//! hidden = [128, 128]
+//! [env.drone.sac.constraint]
+//! cost_limit = 10.0
+//! ```
+//!
+//! Unknown keys are errors that name the key (every struct is `deny_unknown_fields`), and the
+//! values are validated.
+
+use crate::algos::sac::SacConfig;
+use crate::env::{DroneConfig, EnvId, SauteConfig};
+use crate::train::TrainConfig;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Everything a run of the off-policy family can configure.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// The SAC learner (with `[sac.constraint]`, SAC-Lagrangian or WCSAC).
+    pub sac: SacConfig,
+    /// The training loop and its evaluation.
+    pub train: TrainConfig,
+    /// The Sauté wrapper, for Sauté SAC (`None`: the environment's preset).
+    pub saute: Option<SauteConfig>,
+    /// The drone's configuration (`None`: its calibrated default).
+    pub drone: Option<DroneConfig>,
+    /// CPO's configuration table (parsed by `algos::cpo`).
+    pub cpo: Option<toml::Table>,
+}
+
+/// Merge `over` into `base`: tables recursively, any other value replaced.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
+    }
+}
+
+/// Parse `text` and apply the `[env.<id>]` overrides of `env` (if any), returning the merged
+/// table without the `env` section. Overrides for an unknown environment are an error.
+pub fn resolve(text: &str, env: Option<EnvId>) -> Result<toml::Table> {
+    let mut table: toml::Table = toml::from_str(text).map_err(|e| Error::InvalidConfig(e.to_string()))?;
+    let overrides = match table.remove("env") {
+        None => toml::Table::new(),
+        Some(toml::Value::Table(t)) => t,
+        Some(other) => {
+            return Err(Error::InvalidConfig(format!(
+                "`env` must be a table of per-environment overrides, not {other}"
+            )));
+        }
+    };
+    for (key, value) in overrides {
+        let id: EnvId = key.parse().map_err(|_| {
+            Error::InvalidConfig(format!(
+                "[env.{key}]: unknown environment; known: {}",
+                EnvId::ALL.map(|e| e.id()).join(", ")
+            ))
+        })?;
+        let toml::Value::Table(section) = value else {
+            return Err(Error::InvalidConfig(format!("[env.{key}] must be a table")));
+        };
+        if Some(id) == env {
+            merge(&mut table, section);
+        }
+    }
+    Ok(table)
+}
+
+impl RunConfig {
+    /// Parse a configuration for `env` (see the module documentation); validated.
+    pub fn from_toml_str(text: &str, env: Option<EnvId>) -> Result<Self> {
+        let table = resolve(text, env)?;
+        let cfg: Self =
+            toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| Error::InvalidConfig(e.to_string()))?;
+        cfg.sac.validate()?;
+        cfg.train.validate()?;
+        if let Some(d) = &cfg.drone {
+            d.validate()?;
+        }
+        Ok(cfg)
+    }
+
+    /// Read and parse a configuration file for `env`; errors name the file.
+    pub fn from_file(path: &Path, env: Option<EnvId>) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_toml_str(&text, env).map_err(|e| Error::InvalidConfig(format!("{}: {e}", path.display())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::risk::RiskMeasure;
+
+    const FILE: &str = r#"
+[sac]
+hidden = [256, 256]
+[sac.constraint]
+risk = { kind = "cvar", alpha = 0.1 }
+cost_limit = 25.0
+[train]
+total_steps = 1000
+[env.drone.sac]
+hidden = [64, 64]
+[env.drone.sac.constraint]
+cost_limit = 10.0
+"#;
+
+    #[test]
+    fn overrides_apply_only_to_their_environment() -> Result<()> {
+        let base = RunConfig::from_toml_str(FILE, Some(EnvId::SafePendulum))?;
+        assert_eq!(base.sac.hidden, vec![256, 256]);
+        let c = base.sac.constraint.as_ref().expect("constraint");
+        assert_eq!((c.cost_limit, c.risk), (25.0, RiskMeasure::cvar(0.1)?));
+        let drone = RunConfig::from_toml_str(FILE, Some(EnvId::Drone))?;
+        assert_eq!(drone.sac.hidden, vec![64, 64]);
+        let c = drone.sac.constraint.as_ref().expect("constraint");
+        assert_eq!((c.cost_limit, c.risk), (10.0, RiskMeasure::cvar(0.1)?), "the override keeps the base's risk");
+        assert_eq!(drone.train.total_steps, 1000);
+        Ok(())
+    }
+
+    #[test]
+    fn unknown_keys_values_and_environments_are_named() {
+        let err = RunConfig::from_toml_str("[sac]\nbatch_sise = 3", None).expect_err("key");
+        assert!(err.to_string().contains("batch_sise"), "{err}");
+        let err = RunConfig::from_toml_str("[trian]\ntotal_steps = 3", None).expect_err("section");
+        assert!(err.to_string().contains("trian"), "{err}");
+        let err = RunConfig::from_toml_str("[sac]\nbatch_size = 0", None).expect_err("value");
+        assert!(err.to_string().contains("batch_size = 0"), "{err}");
+        let err = RunConfig::from_toml_str("[env.cartpole.sac]\nbatch_size = 3", None).expect_err("env");
+        assert!(err.to_string().contains("cartpole"), "{err}");
+        let err = RunConfig::from_toml_str("[sac.constraint]\nrisk = { kind = \"cvar\", alpha = 1.5 }", None)
+            .expect_err("alpha");
+        assert!(err.to_string().contains("1.5"), "{err}");
+        let err = RunConfig::from_toml_str("[sac.constraint]\ncost_limit = -1.0", None).expect_err("limit");
+        assert!(err.to_string().contains("cost_limit = -1"), "{err}");
+    }
+}

@@ -282,7 +282,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
             episode: 0,
             rng: Rng::seed_from(cfg.seed),
             averages: Averages::default(),
-            next_eval: if cfg.eval_every == 0 { cfg.total_steps } else { cfg.eval_every.min(cfg.total_steps) },
+            next_eval: if cfg.eval_every == 0 { u64::MAX } else { cfg.eval_every },
             next_checkpoint: cfg.checkpoint_every,
             rows: Vec::new(),
         };
@@ -322,10 +322,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
             env.max_episode_steps(),
         )?;
         let buffer = ReplayBuffer::from_tensors(&tensors, sac.obs_dim(), sac.act_dim())?;
-        let mut state = loop_state.0;
-        if train.eval_every == 0 || state.next_eval > train.total_steps {
-            state.next_eval = train.total_steps;
-        }
+        let state = loop_state.0;
         let log = RunLog::open(run_dir);
         let t = Self {
             cfg: train,
@@ -464,7 +461,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
                 self.state.averages.add("train/ep_cost", self.ep_cost);
             }
             // 4. Evaluate and log a row.
-            if n >= self.state.next_eval {
+            if n >= self.state.next_eval || n == self.cfg.total_steps {
                 let report = evaluate(&mut self.eval_env, &mut self.learner, &self.cfg.eval)?;
                 let (t0, s0, u0) = interval;
                 let secs = t0.elapsed().as_secs_f64().max(1e-9);
@@ -493,7 +490,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
                 }
                 self.last_eval = Some(report);
                 let every = if self.cfg.eval_every == 0 { u64::MAX } else { self.cfg.eval_every };
-                self.state.next_eval = n.saturating_add(every).min(self.cfg.total_steps.max(n + 1));
+                self.state.next_eval = n.saturating_add(every);
             }
             // 5. Episode end: reset with the next episode's seed; checkpoint if one is due.
             if done {

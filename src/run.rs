@@ -1,0 +1,279 @@
+//! Runs by name: which algorithm, on which environment, with which limit, as the command line
+//! and the comparison examples describe them ([`RunSpec`]), and the run folders they write.
+//!
+//! | [`Algorithm`] | learner | constraint | paper |
+//! |---|---|---|---|
+//! | `sac` | SAC | none | Haarnoja et al. 2018, arXiv:1812.05905 |
+//! | `sac_lag` | SAC + expected-cost Lagrangian | mean episode cost ≤ d | (Ha et al. 2020; Yang et al. 2021 at α = 1) |
+//! | `wcsac` | SAC + Gaussian safety critic | CVaR_α of episode cost ≤ d | Yang et al. 2021, AAAI |
+//! | `saute_sac` | SAC on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
+//! | `cpo` | constrained policy optimisation | mean episode cost ≤ d (trust region) | Achiam et al. 2017, ICML |
+
+use crate::algos::sac::{Sac, SacConfig};
+use crate::algos::wcsac::ConstraintConfig;
+use crate::config::RunConfig;
+use crate::env::{EnvId, SafeEnv, SauteConfig};
+use crate::risk::RiskLevel;
+use crate::train::{OffPolicyTrainer, TrainConfig};
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+/// A registered algorithm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    /// Unconstrained SAC.
+    Sac,
+    /// SAC-Lagrangian: the expected-cost constraint (the "mean constraint").
+    SacLag,
+    /// WCSAC: the CVaR constraint at a tail fraction α.
+    Wcsac,
+    /// Sauté SAC: SAC on the budget-augmented environment.
+    SauteSac,
+    /// CPO.
+    Cpo,
+}
+
+impl Algorithm {
+    /// Every registered algorithm.
+    pub const ALL: [Algorithm; 5] =
+        [Algorithm::Sac, Algorithm::SacLag, Algorithm::Wcsac, Algorithm::SauteSac, Algorithm::Cpo];
+
+    /// The identifier on the command line (`sac_lag`).
+    pub fn id(self) -> &'static str {
+        match self {
+            Algorithm::Sac => "sac",
+            Algorithm::SacLag => "sac_lag",
+            Algorithm::Wcsac => "wcsac",
+            Algorithm::SauteSac => "saute_sac",
+            Algorithm::Cpo => "cpo",
+        }
+    }
+
+    /// The name in tables (`SAC-Lagrangian`).
+    pub fn label(self) -> &'static str {
+        match self {
+            Algorithm::Sac => "SAC",
+            Algorithm::SacLag => "SAC-Lagrangian",
+            Algorithm::Wcsac => "WCSAC",
+            Algorithm::SauteSac => "Sauté SAC",
+            Algorithm::Cpo => "CPO",
+        }
+    }
+
+    /// What it constrains, for tables (`CVaR_0.1 ≤ d`).
+    pub fn constraint_label(self, alpha: RiskLevel) -> String {
+        match self {
+            Algorithm::Sac => "none".into(),
+            Algorithm::SacLag | Algorithm::Cpo => "mean ≤ d".into(),
+            Algorithm::Wcsac => format!("CVaR_{alpha} ≤ d"),
+            Algorithm::SauteSac => "budget d (state)".into(),
+        }
+    }
+
+    /// Whether it is an off-policy SAC variant (trained by [`OffPolicyTrainer`]).
+    pub fn is_sac_family(self) -> bool {
+        !matches!(self, Algorithm::Cpo)
+    }
+}
+
+impl fmt::Display for Algorithm {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.id())
+    }
+}
+
+impl FromStr for Algorithm {
+    type Err = Error;
+
+    /// Accepts the identifier with `-` or `_` (`sac-lag`), and `saclag`, `sac_lagrangian`.
+    fn from_str(s: &str) -> Result<Self> {
+        let key = s.to_ascii_lowercase().replace('-', "_");
+        let alias = match key.as_str() {
+            "saclag" | "sac_lagrangian" => "sac_lag",
+            "saute" | "sautesac" => "saute_sac",
+            other => other,
+        };
+        Algorithm::ALL.into_iter().find(|a| a.id() == alias).ok_or_else(|| {
+            Error::InvalidArgument(format!(
+                "unknown algorithm {s:?}; known: {}",
+                Algorithm::ALL.map(|a| a.id()).join(", ")
+            ))
+        })
+    }
+}
+
+/// One training run, by name.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    /// The algorithm.
+    pub algorithm: Algorithm,
+    /// The environment.
+    pub env: EnvId,
+    /// The learner's and the loop's seed.
+    pub seed: u64,
+    /// WCSAC's tail fraction α (the other algorithms ignore it).
+    pub risk_level: RiskLevel,
+    /// The episode-cost limit d (`None`: the environment's default).
+    pub cost_limit: Option<f64>,
+    /// The configuration (from a file, or defaults).
+    pub config: RunConfig,
+}
+
+impl RunSpec {
+    /// A run of `algorithm` on `env` with default configuration, α = 0.1 and the environment's
+    /// cost limit.
+    pub fn new(algorithm: Algorithm, env: EnvId, seed: u64) -> Self {
+        Self {
+            algorithm,
+            env,
+            seed,
+            risk_level: RiskLevel::new(0.1).unwrap_or(RiskLevel::MEAN),
+            cost_limit: None,
+            config: RunConfig::default(),
+        }
+    }
+
+    /// The cost limit d in force: the explicit one, else the constraint's in the configuration,
+    /// else the environment's default.
+    pub fn cost_limit(&self) -> Result<f64> {
+        if let Some(d) = self.cost_limit {
+            if !(d.is_finite() && d >= 0.0) {
+                return Err(Error::InvalidArgument(format!("cost limit {d} must be finite and ≥ 0")));
+            }
+            return Ok(d);
+        }
+        if let Some(c) = &self.config.sac.constraint {
+            return Ok(c.cost_limit);
+        }
+        self.env
+            .default_cost_limit()
+            .ok_or_else(|| Error::InvalidArgument(format!("{} has no cost; give a cost limit explicitly", self.env)))
+    }
+
+    /// The SAC configuration of a SAC-family algorithm: the configured one with the algorithm's
+    /// constraint (SAC-Lag: expectation; WCSAC: CVaR at α) and the limit in force. Values of a
+    /// `[sac.constraint]` section other than the risk measure and the limit are kept.
+    pub fn sac_config(&self) -> Result<SacConfig> {
+        let mut cfg = self.config.sac.clone();
+        let base = cfg.constraint.clone().unwrap_or_default();
+        cfg.constraint = match self.algorithm {
+            Algorithm::Sac | Algorithm::SauteSac => None,
+            Algorithm::SacLag => Some(ConstraintConfig {
+                risk: crate::risk::RiskMeasure::Expectation,
+                cost_limit: self.cost_limit()?,
+                ..base
+            }),
+            Algorithm::Wcsac => Some(ConstraintConfig {
+                risk: crate::risk::RiskMeasure::Cvar { alpha: self.risk_level },
+                cost_limit: self.cost_limit()?,
+                ..base
+            }),
+            Algorithm::Cpo => {
+                return Err(Error::InvalidArgument("CPO is not a SAC variant: use algos::cpo".into()));
+            }
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The Sauté configuration of a Sauté run: the configured one, else the environment's preset
+    /// with the budget set to the cost limit in force.
+    pub fn saute_config(&self) -> Result<SauteConfig> {
+        match &self.config.saute {
+            Some(s) => Ok(s.clone()),
+            None => {
+                let preset = SauteConfig::for_env(self.env.env_name())?;
+                Ok(SauteConfig { safety_budget: self.cost_limit()?, ..preset })
+            }
+        }
+    }
+
+    /// A fresh environment for this run (Sauté-wrapped for Sauté SAC).
+    pub fn make_env(&self) -> Result<Box<dyn SafeEnv>> {
+        let drone = self.config.drone.as_ref();
+        match self.algorithm {
+            Algorithm::SauteSac => self.env.make_saute(drone, &self.saute_config()?),
+            _ => self.env.make(drone),
+        }
+    }
+
+    /// The folder name of this run: `{env}__{algorithm}__{seed}`.
+    pub fn name(&self) -> String {
+        format!("{}__{}__{}", self.env, self.algorithm, self.seed)
+    }
+
+    /// The loop configuration: the configured one with this run's seed.
+    pub fn train_config(&self) -> TrainConfig {
+        let mut t = self.config.train.clone();
+        t.seed = self.seed;
+        if t.eval.tail.limit.is_none() {
+            t.eval.tail.limit = self.cost_limit().ok();
+        }
+        t
+    }
+
+    /// The learner and the trainer of a SAC-family run, writing into `run_dir` if given (where
+    /// it also saves this spec as `run.json`, so `tailsafe eval` can rebuild the environment).
+    pub fn sac_trainer(&self, run_dir: Option<&Path>) -> Result<OffPolicyTrainer<Box<dyn SafeEnv>>> {
+        let env = self.make_env()?;
+        let sac = Sac::new(
+            self.sac_config()?,
+            env.observation_space(),
+            env.action_space(),
+            env.max_episode_steps(),
+            self.seed,
+        )?;
+        if let Some(dir) = run_dir {
+            self.save(dir)?;
+        }
+        OffPolicyTrainer::new(env, self.make_env()?, sac, self.train_config(), run_dir)
+    }
+
+    /// Write this spec to `dir/run.json`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        crate::checkpoint::write_atomic(&dir.join("run.json"), &serde_json::to_vec_pretty(self)?)
+    }
+
+    /// Read `dir/run.json`.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = dir.join("run.json");
+        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+        serde_json::from_slice(&bytes).map_err(|e| Error::InvalidConfig(format!("{}: {e}", path.display())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::risk::RiskMeasure;
+
+    #[test]
+    fn algorithms_parse_and_configure_their_constraint() -> Result<()> {
+        for a in Algorithm::ALL {
+            assert_eq!(a.id().parse::<Algorithm>()?, a);
+        }
+        assert_eq!("SAC-Lag".parse::<Algorithm>()?, Algorithm::SacLag);
+        assert!("ppo".parse::<Algorithm>().expect_err("unknown").to_string().contains("known: sac"));
+        let mut spec = RunSpec::new(Algorithm::Wcsac, EnvId::Drone, 1);
+        spec.risk_level = RiskLevel::new(0.05)?;
+        let c = spec.sac_config()?.constraint.expect("constraint");
+        assert_eq!((c.risk, c.cost_limit), (RiskMeasure::cvar(0.05)?, 10.0));
+        spec.algorithm = Algorithm::SacLag;
+        spec.cost_limit = Some(7.0);
+        let c = spec.sac_config()?.constraint.expect("constraint");
+        assert_eq!((c.risk, c.cost_limit), (RiskMeasure::Expectation, 7.0));
+        spec.algorithm = Algorithm::SauteSac;
+        assert!(spec.sac_config()?.constraint.is_none());
+        assert_eq!(spec.saute_config()?.safety_budget, 7.0);
+        assert_eq!(spec.make_env()?.observation_space().dim(), 8, "drone + budget");
+        assert_eq!(spec.name(), "drone__saute_sac__1");
+        let err = RunSpec::new(Algorithm::SacLag, EnvId::Pendulum, 0).sac_config().expect_err("no cost");
+        assert!(err.to_string().contains("pendulum has no cost"), "{err}");
+        Ok(())
+    }
+}

@@ -43,8 +43,9 @@ fn gymnasium_returns(policy: &mut Sac) -> Result<Vec<f64>, Box<dyn std::error::E
         loop {
             let step = env.step(&policy.act(&obs, true, &mut rng)?)?;
             ret += step.reward;
+            let done = step.done();
             obs = step.obs;
-            if step.done() {
+            if done {
                 break;
             }
         }

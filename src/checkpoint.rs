@@ -150,21 +150,28 @@ pub fn load<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<(HashMap<Stri
     let latest_path = dir.join("latest.json");
     let latest: Latest = read_json(&latest_path)?;
     let sidecar_path = dir.join(&latest.sidecar);
-    let sidecar: Sidecar<S> = read_json(&sidecar_path)?;
-    if sidecar.format_version != FORMAT_VERSION {
-        return Err(Error::Checkpoint(format!(
-            "{}: format version {} (this build reads {FORMAT_VERSION})",
-            sidecar_path.display(),
-            sidecar.format_version
-        )));
+    // Check the version and the kind before the state's own fields, so that loading another
+    // learner's checkpoint says so instead of naming an unknown field.
+    let raw: Sidecar<serde_json::Value> = read_json(&sidecar_path)?;
+    if raw.format_version != FORMAT_VERSION || raw.kind != kind {
+        let Sidecar { format_version, kind: found, .. } = raw;
+        return Err(Error::Checkpoint(if format_version != FORMAT_VERSION {
+            format!("{}: format version {format_version} (this build reads {FORMAT_VERSION})", sidecar_path.display())
+        } else {
+            format!("{} holds a {found:?} checkpoint, not {kind:?}", sidecar_path.display())
+        }));
     }
-    if sidecar.kind != kind {
-        return Err(Error::Checkpoint(format!(
-            "{} holds a {:?} checkpoint, not {kind:?}",
-            sidecar_path.display(),
-            sidecar.kind
-        )));
-    }
+    let state: S =
+        serde_json::from_value(raw.state).map_err(|e| Error::Checkpoint(format!("{}: {e}", sidecar_path.display())))?;
+    let sidecar = Sidecar {
+        format_version: raw.format_version,
+        kind: raw.kind,
+        step: raw.step,
+        weights_file: raw.weights_file,
+        weights_bytes: raw.weights_bytes,
+        weights_hash: raw.weights_hash,
+        state,
+    };
     let weights_path = dir.join(&sidecar.weights_file);
     let bytes = fs::read(&weights_path)
         .map_err(|e| Error::Checkpoint(format!("{}: cannot read: {e}", weights_path.display())))?;

@@ -33,13 +33,7 @@ macro_rules! dispatch {
 pub fn bias_activation(out: &mut [f32], bias: &[f32], activation: Option<super::Activation>) {
     match activation {
         Some(super::Activation::Relu) => bias_relu(out, bias),
-        Some(super::Activation::Tanh) => {
-            for row in out.chunks_exact_mut(bias.len()) {
-                for (v, b) in row.iter_mut().zip(bias) {
-                    *v = (*v + b).tanh();
-                }
-            }
-        }
+        Some(super::Activation::Tanh) => bias_tanh(out, bias),
         None => bias_add(out, bias),
     }
 }
@@ -52,6 +46,34 @@ fn bias_relu(out: &mut [f32], bias: &[f32]) {
             }
         }
     });
+}
+
+fn bias_tanh(out: &mut [f32], bias: &[f32]) {
+    dispatch!(bias_tanh(out: &mut [f32], bias: &[f32]) {
+        for row in out.chunks_exact_mut(bias.len()) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v = tanh(*v + b);
+            }
+        }
+    });
+}
+
+/// tanh(x) as the odd rational function x·P(x²)/Q(x²) of degrees 13/6 on x clamped to
+/// ±7.90531: Eigen's `generic_fast_tanh_float` (whose coefficients these are). Absolute error
+/// below 4e-7 against the exact tanh on all of ℝ (tested); multiplications, additions, one
+/// division and a clamp, so it vectorises, where libm's scalar `tanhf` took three quarters of a
+/// CPO run (measured with `perf`).
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    const CLAMP: f32 = 7.905_311;
+    const A: [f32; 7] =
+        [4.893_524_6e-3, 6.372_619_3e-4, 1.485_722_4e-5, 5.122_297e-8, -8.604_672e-11, 2.000_188e-13, -2.760_768_5e-16];
+    const B: [f32; 4] = [4.893_525e-3, 2.268_434_6e-3, 1.185_347_1e-4, 1.198_258_4e-6];
+    let x = x.clamp(-CLAMP, CLAMP);
+    let x2 = x * x;
+    let p = ((((((A[6] * x2 + A[5]) * x2 + A[4]) * x2 + A[3]) * x2 + A[2]) * x2 + A[1]) * x2 + A[0]) * x;
+    let q = ((B[3] * x2 + B[2]) * x2 + B[1]) * x2 + B[0];
+    p / q
 }
 
 fn bias_add(out: &mut [f32], bias: &[f32]) {
@@ -139,4 +161,22 @@ pub fn polyak(target: &mut [f32], online: &[f32], keep: f32, tau: f32) {
             *t = keep * *t + tau * o;
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_tanh_is_accurate_everywhere_and_odd() {
+        let mut worst = 0.0f64;
+        for i in -200_000..=200_000 {
+            let x = i as f32 * 1e-4;
+            worst = worst.max((f64::from(tanh(x)) - f64::from(x).tanh()).abs());
+        }
+        assert!(worst < 4e-7, "max error {worst}");
+        assert_eq!(tanh(0.0), 0.0);
+        assert!(tanh(1e30) <= 1.0 && tanh(-1e30) >= -1.0);
+        assert_eq!(tanh(-0.3), -tanh(0.3));
+    }
 }

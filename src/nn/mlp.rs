@@ -66,12 +66,18 @@ impl MlpSpec {
     }
 }
 
+/// Where one layer lives in an [`Mlp`]'s flat parameter buffer: its weight `[output, input]`
+/// row-major at offset `weight`, its bias `[output]` at offset `bias`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-struct Layer {
-    input: usize,
-    output: usize,
-    weight: usize,
-    bias: usize,
+pub struct Layer {
+    /// Input features.
+    pub input: usize,
+    /// Output features.
+    pub output: usize,
+    /// Offset of the weight.
+    pub weight: usize,
+    /// Offset of the bias.
+    pub bias: usize,
 }
 
 /// A fully connected network with flat parameters. See the module documentation.
@@ -117,6 +123,12 @@ impl Tape {
     pub fn output(&self) -> &[f32] {
         &self.output
     }
+
+    /// The post-activations of the hidden layers of the last forward pass: `hidden()[l]` is
+    /// `[batch, hidden[l]]` (for forward-mode passes such as CPO's Jacobian-vector product).
+    pub fn hidden(&self) -> &[Vec<f32>] {
+        &self.hidden
+    }
 }
 
 impl Mlp {
@@ -145,6 +157,11 @@ impl Mlp {
     /// The network's shape.
     pub fn spec(&self) -> &MlpSpec {
         &self.spec
+    }
+
+    /// The layers, in order, with their offsets in [`Mlp::params`].
+    pub fn layers(&self) -> &[Layer] {
+        &self.layers
     }
 
     /// Number of parameters.
@@ -491,6 +508,16 @@ mod tests {
         assert!(err.to_string().contains("q1.1.weight is missing"), "{err}");
         assert_eq!(a.params(), b.params(), "a failed load changes nothing");
         Ok(())
+    }
+
+    #[test]
+    fn layers_describe_the_flat_layout() {
+        let net = Mlp::new(MlpSpec::new(3, &[4, 5], 2, Activation::Tanh).expect("spec"), &mut Rng::seed_from(0));
+        let l = net.layers();
+        assert_eq!(l[0], Layer { input: 3, output: 4, weight: 0, bias: 12 });
+        assert_eq!(l[1], Layer { input: 4, output: 5, weight: 16, bias: 36 });
+        assert_eq!(l[2], Layer { input: 5, output: 2, weight: 41, bias: 51 });
+        assert_eq!(l[2].bias + l[2].output, net.num_params());
     }
 
     #[test]

@@ -38,7 +38,7 @@ pub mod safety_critic;
 pub use actor::{ActorSample, LogStdBounds, SquashedGaussianActor};
 pub use adam::{Adam, AdamConfig, AdamState};
 pub use critic::{CriticNet, TwinQ, concat_rows, mse_grad, soft_bellman_target};
-pub use mlp::{Activation, Mlp, MlpSpec, Tape};
+pub use mlp::{Activation, Layer, Mlp, MlpSpec, Tape};
 pub use parallel::{Parallel, denormals_flushed, flush_denormals};
 pub use polyak::polyak;
 pub use safety_critic::{GaussianSafetyCritic, SafetyCriticConfig, SafetyCriticLosses, VarianceLoss};

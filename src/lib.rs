@@ -49,6 +49,7 @@ pub mod error;
 pub mod eval;
 pub mod lagrange;
 pub mod nn;
+pub mod report;
 pub mod risk;
 pub mod run;
 pub mod train;

@@ -43,6 +43,11 @@ pub struct RunConfig {
     pub drone: Option<DroneConfig>,
     /// CPO's configuration table (parsed by `algos::cpo`).
     pub cpo: Option<toml::Table>,
+    /// The episode-cost limit the file sets explicitly (`sac.constraint.cost_limit` or
+    /// `cpo.cost_limit`), if any: it takes precedence over the environment's default limit,
+    /// which a constraint's `Default` would otherwise hide.
+    #[serde(skip)]
+    pub explicit_cost_limit: Option<f64>,
 }
 
 /// Merge `over` into `base`: tables recursively, any other value replaced.
@@ -87,12 +92,35 @@ pub fn resolve(text: &str, env: Option<EnvId>) -> Result<toml::Table> {
     Ok(table)
 }
 
+/// The cost limit the table sets explicitly: `sac.constraint.cost_limit`, else `cpo.cost_limit`.
+fn explicit_limit(table: &toml::Table) -> Result<Option<f64>> {
+    let get = |section: &[&str]| -> Option<&toml::Value> {
+        let mut t = table;
+        for key in section {
+            t = t.get(*key)?.as_table()?;
+        }
+        t.get("cost_limit")
+    };
+    for (section, name) in [(&["sac", "constraint"][..], "sac.constraint.cost_limit"), (&["cpo"][..], "cpo.cost_limit")]
+    {
+        match get(section) {
+            None => {}
+            Some(toml::Value::Float(d)) => return Ok(Some(*d)),
+            Some(toml::Value::Integer(d)) => return Ok(Some(*d as f64)),
+            Some(other) => return Err(Error::InvalidConfig(format!("{name} = {other} must be a number"))),
+        }
+    }
+    Ok(None)
+}
+
 impl RunConfig {
     /// Parse a configuration for `env` (see the module documentation); validated.
     pub fn from_toml_str(text: &str, env: Option<EnvId>) -> Result<Self> {
         let table = resolve(text, env)?;
-        let cfg: Self =
+        let explicit_cost_limit = explicit_limit(&table)?;
+        let mut cfg: Self =
             toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| Error::InvalidConfig(e.to_string()))?;
+        cfg.explicit_cost_limit = explicit_cost_limit;
         cfg.sac.validate()?;
         cfg.train.validate()?;
         if let Some(d) = &cfg.drone {
@@ -138,6 +166,9 @@ cost_limit = 10.0
         let c = drone.sac.constraint.as_ref().expect("constraint");
         assert_eq!((c.cost_limit, c.risk), (10.0, RiskMeasure::cvar(0.1)?), "the override keeps the base's risk");
         assert_eq!(drone.train.total_steps, 1000);
+        assert_eq!((base.explicit_cost_limit, drone.explicit_cost_limit), (Some(25.0), Some(10.0)));
+        let implicit = RunConfig::from_toml_str("[sac.constraint]\ndamping = 0.0", None)?;
+        assert_eq!(implicit.explicit_cost_limit, None);
         Ok(())
     }
 

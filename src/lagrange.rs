@@ -24,7 +24,7 @@ pub enum Multiplier {
 
 /// Configuration of a [`Lagrange`] multiplier.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct LagrangeConfig {
     /// λ₀, the initial multiplier (≥ 0; > 0 for `Softplus`). WCSAC: softplus(0) = ln 2.
     pub initial: f64,

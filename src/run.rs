@@ -9,12 +9,14 @@
 //! | `saute_sac` | SAC on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
 //! | `cpo` | constrained policy optimisation | mean episode cost ≤ d (trust region) | Achiam et al. 2017, ICML |
 
+use crate::algos::cpo::{Cpo, CpoConfig, CpoTrainer};
 use crate::algos::sac::{Sac, SacConfig};
 use crate::algos::wcsac::ConstraintConfig;
 use crate::config::RunConfig;
 use crate::env::{EnvId, SafeEnv, SauteConfig};
+use crate::eval::{EvalConfig, EvalReport, evaluate};
 use crate::risk::RiskLevel;
-use crate::train::{OffPolicyTrainer, TrainConfig};
+use crate::train::{OffPolicyTrainer, Row, TrainConfig};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -64,13 +66,14 @@ impl Algorithm {
         }
     }
 
-    /// What it constrains, for tables (`CVaR_0.1 ≤ d`).
-    pub fn constraint_label(self, alpha: RiskLevel) -> String {
+    /// The constraint in the comparison table's notation, with limit `limit`
+    /// (`E[C] ≤ 10`, `CVaR_0.1[C] ≤ 10`).
+    pub fn constraint_with_limit(self, alpha: RiskLevel, limit: f64) -> String {
         match self {
             Algorithm::Sac => "none".into(),
-            Algorithm::SacLag | Algorithm::Cpo => "mean ≤ d".into(),
-            Algorithm::Wcsac => format!("CVaR_{alpha} ≤ d"),
-            Algorithm::SauteSac => "budget d (state)".into(),
+            Algorithm::SacLag | Algorithm::Cpo => format!("E[C] ≤ {limit}"),
+            Algorithm::Wcsac => format!("CVaR_{alpha}[C] ≤ {limit}"),
+            Algorithm::SauteSac => format!("budget C ≤ {limit} in the state"),
         }
     }
 
@@ -137,21 +140,19 @@ impl RunSpec {
         }
     }
 
-    /// The cost limit d in force: the explicit one, else the constraint's in the configuration,
-    /// else the environment's default.
+    /// The cost limit d in force: the explicit one (the command line's), else the one the
+    /// configuration file sets, else the environment's default.
     pub fn cost_limit(&self) -> Result<f64> {
-        if let Some(d) = self.cost_limit {
-            if !(d.is_finite() && d >= 0.0) {
-                return Err(Error::InvalidArgument(format!("cost limit {d} must be finite and ≥ 0")));
-            }
-            return Ok(d);
+        let d = match self.cost_limit.or(self.config.explicit_cost_limit) {
+            Some(d) => d,
+            None => self.env.default_cost_limit().ok_or_else(|| {
+                Error::InvalidArgument(format!("{} has no cost; give a cost limit explicitly", self.env))
+            })?,
+        };
+        if !(d.is_finite() && d >= 0.0) {
+            return Err(Error::InvalidArgument(format!("cost limit {d} must be finite and ≥ 0")));
         }
-        if let Some(c) = &self.config.sac.constraint {
-            return Ok(c.cost_limit);
-        }
-        self.env
-            .default_cost_limit()
-            .ok_or_else(|| Error::InvalidArgument(format!("{} has no cost; give a cost limit explicitly", self.env)))
+        Ok(d)
     }
 
     /// The SAC configuration of a SAC-family algorithm: the configured one with the algorithm's
@@ -231,6 +232,60 @@ impl RunSpec {
             self.save(dir)?;
         }
         OffPolicyTrainer::new(env, self.make_env()?, sac, self.train_config(), run_dir)
+    }
+
+    /// CPO's configuration: the `[cpo]` table of the configuration (defaults otherwise) with the
+    /// limit in force.
+    pub fn cpo_config(&self) -> Result<CpoConfig> {
+        let mut cfg: CpoConfig = match &self.config.cpo {
+            Some(table) => toml::Value::Table(table.clone())
+                .try_into()
+                .map_err(|e: toml::de::Error| Error::InvalidConfig(format!("[cpo]: {e}")))?,
+            None => CpoConfig::default(),
+        };
+        cfg.cost_limit = self.cost_limit()?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The learner and the trainer of a CPO run, writing into `run_dir` if given (where it also
+    /// saves this spec as `run.json`).
+    pub fn cpo_trainer(&self, run_dir: Option<&Path>) -> Result<CpoTrainer<Box<dyn SafeEnv>>> {
+        if self.algorithm != Algorithm::Cpo {
+            return Err(Error::InvalidArgument(format!("{} is not CPO: use sac_trainer", self.algorithm)));
+        }
+        let env = self.make_env()?;
+        let cpo = Cpo::new(self.cpo_config()?, env.observation_space(), env.action_space(), self.seed)?;
+        if let Some(dir) = run_dir {
+            self.save(dir)?;
+        }
+        CpoTrainer::new(env, self.make_env()?, cpo, self.train_config(), run_dir)
+    }
+
+    /// Train this run (writing into `run_dir` if given) and evaluate its final policy with
+    /// `final_eval`; returns the logged rows and the final evaluation, which it also writes to
+    /// `final_eval.json`. The SAC family trains with [`OffPolicyTrainer`], CPO with
+    /// [`CpoTrainer`]; both write the same kind of run folder.
+    pub fn train_and_evaluate(
+        &self,
+        run_dir: Option<&Path>,
+        final_eval: &EvalConfig,
+    ) -> Result<(Vec<Row>, EvalReport)> {
+        let (rows, report) = if self.algorithm == Algorithm::Cpo {
+            let mut trainer = self.cpo_trainer(run_dir)?;
+            let summary = trainer.run()?;
+            let mut learner = trainer.into_learner();
+            (summary.rows, evaluate(self.make_env()?.as_mut(), &mut learner, final_eval)?)
+        } else {
+            let mut trainer = self.sac_trainer(run_dir)?;
+            let summary = trainer.run()?;
+            let mut learner = trainer.into_learner();
+            (summary.rows, evaluate(self.make_env()?.as_mut(), &mut learner, final_eval)?)
+        };
+        if let Some(dir) = run_dir {
+            crate::train::RunLog::open(dir).write_report("final_eval.json", &report)?;
+        }
+        Ok((rows, report))
     }
 
     /// Write this spec to `dir/run.json`.

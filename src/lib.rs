@@ -43,6 +43,7 @@ pub mod agent;
 pub mod algos;
 pub mod buffer;
 pub mod checkpoint;
+pub mod compare;
 pub mod config;
 pub mod env;
 pub mod error;

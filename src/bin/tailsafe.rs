@@ -9,12 +9,15 @@
 use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use tailsafe::agent::Policy;
+use tailsafe::algos::cpo::CpoTrainer;
+use tailsafe::compare::ComparisonConfig;
 use tailsafe::config::RunConfig;
 use tailsafe::env::EnvId;
 use tailsafe::eval::{EvalConfig, evaluate};
 use tailsafe::risk::{RiskLevel, TailStatsConfig};
 use tailsafe::run::{Algorithm, RunSpec};
-use tailsafe::train::load_learner;
+use tailsafe::train::{OffPolicyTrainer, load_learner};
 
 /// Risk-sensitive safe reinforcement learning: constrain the tail of the cost, not just its mean.
 #[derive(Parser, Debug)]
@@ -30,12 +33,15 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained run's newest checkpoint and print its tail-cost report.
     Eval(EvalArgs),
+    /// Train several algorithms over several seeds at the same cost limit and compare their
+    /// final policies' tails on the same episodes (table, results.csv/json, PNG plots).
+    Compare(CompareArgs),
 }
 
 /// What to train.
 #[derive(Args, Debug, Clone)]
 struct RunArgs {
-    /// Algorithm: sac, sac_lag, wcsac, saute_sac (cpo: see `cargo run --example cpo`).
+    /// Algorithm: sac, sac_lag, wcsac, saute_sac, cpo.
     #[arg(long, default_value = "wcsac")]
     algo: String,
     /// Environment: pendulum, safe_pendulum, drone.
@@ -53,12 +59,52 @@ struct RunArgs {
     /// Environment steps (default: the configuration's).
     #[arg(long)]
     steps: Option<u64>,
-    /// A TOML configuration file (sections [sac], [train], [saute], [drone], [env.<id>.*]).
+    /// A TOML configuration file (sections [sac], [cpo], [train], [saute], [drone], [env.<id>.*]).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Training threads (lanes) of the learner.
     #[arg(long)]
     threads: Option<usize>,
+}
+
+#[derive(Args, Debug)]
+struct CompareArgs {
+    /// Environment: safe_pendulum or drone.
+    #[arg(long, default_value = "drone")]
+    env: String,
+    /// Comma-separated algorithms, in table order: sac, sac_lag, wcsac, saute_sac, cpo.
+    #[arg(long, default_value = "sac_lag,wcsac", value_delimiter = ',')]
+    algos: Vec<String>,
+    /// Training seeds 0..K per algorithm.
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Environment steps per run (default: the configuration's).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// WCSAC's tail fraction α in (0, 1], also the table's first tail level.
+    #[arg(long, default_value_t = 0.1)]
+    risk_level: f64,
+    /// Episode-cost limit d of every algorithm (default: the configuration's, else the environment's).
+    #[arg(long)]
+    cost_limit: Option<f64>,
+    /// Deterministic evaluation episodes per final policy (the same episodes for all).
+    #[arg(long, default_value_t = 500)]
+    episodes: usize,
+    /// Steps between learning-curve evaluations (default: a tenth of the steps).
+    #[arg(long)]
+    eval_every: Option<u64>,
+    /// Episodes per learning-curve evaluation.
+    #[arg(long, default_value_t = 20)]
+    eval_episodes: usize,
+    /// A TOML configuration file for the learners (for example configs/mean_vs_cvar.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Training threads (lanes) of the SAC-family learners.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output folder: the table, plots and one run folder per algorithm and seed under runs/.
+    #[arg(long, default_value = "runs/compare")]
+    out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -98,11 +144,6 @@ struct EvalArgs {
 fn spec(args: &RunArgs) -> tailsafe::Result<RunSpec> {
     let algorithm: Algorithm = args.algo.parse()?;
     let env: EnvId = args.env.parse()?;
-    if algorithm == Algorithm::Cpo {
-        return Err(tailsafe::Error::InvalidArgument(
-            "CPO trains with `cargo run --release --example cpo`; the CLI runs the SAC family".into(),
-        ));
-    }
     let mut config = match &args.config {
         Some(path) => RunConfig::from_file(path, Some(env))?,
         None => RunConfig::default(),
@@ -126,30 +167,42 @@ fn train(args: TrainArgs) -> tailsafe::Result<()> {
         spec.config.train.checkpoint_every = args.checkpoint_every;
     }
     let dir = args.out.join(spec.name());
-    let mut trainer = if args.resume {
+    if args.resume {
         let saved = RunSpec::load(&dir)?;
         eprintln!("resuming {} from its newest checkpoint", dir.display());
-        tailsafe::train::OffPolicyTrainer::resume(saved.make_env()?, saved.make_env()?, &dir, args.run.steps)?
-    } else {
-        if dir.exists() {
-            if !args.force {
-                return Err(tailsafe::Error::InvalidArgument(format!(
-                    "{} exists: pass --resume to continue it or --force to replace it",
-                    dir.display()
-                )));
-            }
-            std::fs::remove_dir_all(&dir).map_err(|e| tailsafe::Error::io(&dir, e))?;
+        spec = saved;
+    } else if dir.exists() {
+        if !args.force {
+            return Err(tailsafe::Error::InvalidArgument(format!(
+                "{} exists: pass --resume to continue it or --force to replace it",
+                dir.display()
+            )));
         }
-        spec.sac_trainer(Some(&dir))?
+        std::fs::remove_dir_all(&dir).map_err(|e| tailsafe::Error::io(&dir, e))?;
+    }
+    let (steps, summary) = if spec.algorithm == Algorithm::Cpo {
+        let mut trainer = if args.resume {
+            CpoTrainer::resume(spec.make_env()?, spec.make_env()?, &dir, args.run.steps)?
+        } else {
+            spec.cpo_trainer(Some(&dir))?
+        };
+        let summary = trainer.run()?;
+        (trainer.step(), summary)
+    } else {
+        let mut trainer = if args.resume {
+            OffPolicyTrainer::resume(spec.make_env()?, spec.make_env()?, &dir, args.run.steps)?
+        } else {
+            spec.sac_trainer(Some(&dir))?
+        };
+        let summary = trainer.run()?;
+        (trainer.step(), summary)
     };
-    let summary = trainer.run()?;
     let report = &summary.final_eval;
     println!(
-        "{} on {} (seed {}): {} steps ({:.0} steps/s in this session); evaluation over {} episodes:",
+        "{} on {} (seed {}): {steps} steps ({:.0} steps/s in this session); evaluation over {} episodes:",
         spec.algorithm.label(),
         spec.env,
         spec.seed,
-        trainer.step(),
         summary.steps_per_second,
         report.costs.len()
     );
@@ -168,7 +221,11 @@ fn print_report(report: &tailsafe::eval::EvalReport) {
 fn eval(args: EvalArgs) -> tailsafe::Result<()> {
     let spec = RunSpec::load(&args.run)?;
     let mut env = spec.make_env()?;
-    let mut learner = load_learner(&args.run, env.as_ref())?;
+    let mut learner: Box<dyn Policy> = if spec.algorithm == Algorithm::Cpo {
+        Box::new(tailsafe::algos::cpo::load_learner(&args.run, env.as_ref())?)
+    } else {
+        Box::new(load_learner(&args.run, env.as_ref())?)
+    };
     let limit = args.cost_limit.or_else(|| spec.cost_limit().ok());
     let cfg = EvalConfig {
         episodes: args.episodes,
@@ -176,18 +233,62 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
         tail: TailStatsConfig { limit, ..TailStatsConfig::default() },
         ..EvalConfig::default()
     };
-    let report = evaluate(env.as_mut(), &mut learner, &cfg)?;
+    let report = evaluate(env.as_mut(), learner.as_mut(), &cfg)?;
     println!(
-        "{} on {} (seed {}, {} updates), {} evaluation episodes from seed {}:",
+        "{} on {} (seed {}), {} evaluation episodes from seed {}:",
         spec.algorithm.label(),
         spec.env,
         spec.seed,
-        learner.updates(),
         args.episodes,
         args.seed
     );
     print_report(&report);
     write_json(&args.run.join(format!("eval_{}.json", args.episodes)), &report)
+}
+
+fn compare(args: CompareArgs) -> tailsafe::Result<()> {
+    let env: EnvId = args.env.parse()?;
+    let algorithms = args.algos.iter().map(|a| a.trim().parse::<Algorithm>()).collect::<tailsafe::Result<_>>()?;
+    let mut config = match &args.config {
+        Some(path) => RunConfig::from_file(path, Some(env))?,
+        None => RunConfig::default(),
+    };
+    if let Some(threads) = args.threads {
+        config.sac.threads = threads;
+    }
+    let cfg = ComparisonConfig {
+        algorithms,
+        seeds: args.seeds,
+        steps: args.steps,
+        risk_level: RiskLevel::new(args.risk_level)?,
+        cost_limit: args.cost_limit,
+        episodes: args.episodes,
+        eval_every: args.eval_every,
+        eval_episodes: args.eval_episodes,
+        config,
+        ..ComparisonConfig::new(env)
+    };
+    cfg.validate()?;
+    eprintln!(
+        "comparing {} on {} over {} seeds, cost limit d = {}, α = {}",
+        cfg.algorithms.iter().map(|a| a.label()).collect::<Vec<_>>().join(", "),
+        env,
+        cfg.seeds,
+        cfg.cost_limit()?,
+        cfg.risk_level
+    );
+    let comparison = tailsafe::compare::run(&cfg, &args.out, |line| eprintln!("{line}"))?;
+    println!(
+        "Final policies, deterministic, {} episodes each (seed `all`: every seed's episodes pooled):\n",
+        cfg.episodes
+    );
+    print!("{}", comparison.table.markdown());
+    if let Some(v) = comparison.verdict() {
+        println!("\n{v}");
+    }
+    let files = comparison.write(&args.out)?;
+    println!("\nwrote {} in {}", files.join(", "), args.out.display());
+    Ok(())
 }
 
 fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> tailsafe::Result<()> {
@@ -199,6 +300,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
+        Command::Compare(a) => compare(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -31,8 +31,12 @@ use tailsafe::risk::RiskMeasure;
 
 const GAMMA: f64 = 0.9;
 
-/// (cost outcomes with probabilities, next states with probabilities; `None` = terminal).
-fn chain(terminals: bool) -> Vec<(Vec<(f64, f64)>, Vec<(Option<usize>, f64)>)> {
+/// One state of the chain: (cost outcomes with probabilities, next states with probabilities;
+/// `None` = terminal).
+type State = (Vec<(f64, f64)>, Vec<(Option<usize>, f64)>);
+
+/// The chain's three states.
+fn chain(terminals: bool) -> Vec<State> {
     vec![
         (vec![(0.0, 0.5), (2.0, 0.5)], vec![(Some(1), 1.0)]),
         (vec![(1.0, 1.0)], vec![(Some(2), 0.7), (Some(0), 0.3)]),
@@ -48,8 +52,9 @@ fn solve(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> [f64; 3] {
         b.swap(col, p);
         for row in col + 1..3 {
             let f = a[row][col] / a[col][col];
-            for k in col..3 {
-                a[row][k] -= f * a[col][k];
+            let pivot = a[col];
+            for (x, p) in a[row].iter_mut().zip(pivot).skip(col) {
+                *x -= f * p;
             }
             b[row] -= f * b[col];
         }

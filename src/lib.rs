@@ -15,6 +15,7 @@
 //! | [`train`], [`eval`], [`checkpoint`] | the training loop, deterministic evaluation with tail statistics, atomic checkpoints with exact resume |
 //! | [`env`], [`envs`] | the environment registry; the environments crate (Pendulum, SafePendulum, the gusty drone, wrappers) |
 //! | [`config`] | TOML configuration files with per-environment overrides |
+//! | [`run`], [`compare`], [`report`] | runs by name, multi-seed comparisons of algorithms at one cost limit, tables and PNG plots |
 //!
 //! ## A first run
 //! ```no_run
@@ -69,3 +70,8 @@ pub mod prelude {
     pub use crate::train::{OffPolicyTrainer, TrainConfig};
     pub use crate::{Error, Result};
 }
+
+/// The README's code examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

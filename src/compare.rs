@@ -33,7 +33,7 @@ use crate::risk::{RiskLevel, TailStatsConfig};
 use crate::run::{Algorithm, RunSpec};
 use crate::train::Row;
 use crate::{Error, Result};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// What to compare.
@@ -160,6 +160,79 @@ impl ComparisonConfig {
     }
 }
 
+/// The command-line flags of a comparison, shared by `tailsafe compare` and the `mean_vs_cvar`
+/// example (flatten it into a clap parser). [`CompareArgs::comparison`] turns them into a
+/// validated [`ComparisonConfig`]; every bad value is an error naming it.
+#[derive(clap::Args, Clone, Debug, PartialEq)]
+pub struct CompareArgs {
+    /// Environment: safe_pendulum or drone.
+    #[arg(long, default_value = "drone")]
+    pub env: String,
+    /// Comma-separated algorithms, in table order: sac, sac_lag, wcsac, saute_sac, cpo.
+    #[arg(long, default_value = "sac_lag,wcsac", value_delimiter = ',')]
+    pub algos: Vec<String>,
+    /// Training seeds 0..K per algorithm.
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// Environment steps per run [default: the configuration's].
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// WCSAC's tail fraction α in (0, 1] (CVaR_α: the mean of the worst α of episodes), also the
+    /// table's first tail level.
+    #[arg(long, visible_alias = "alpha", default_value_t = 0.1)]
+    pub risk_level: f64,
+    /// Episode-cost limit d of every algorithm [default: the configuration's, else the
+    /// environment's: drone 10, safe_pendulum 30].
+    #[arg(long)]
+    pub cost_limit: Option<f64>,
+    /// Deterministic evaluation episodes per final policy (the same episodes for all).
+    #[arg(long, default_value_t = 500)]
+    pub episodes: usize,
+    /// Steps between learning-curve evaluations [default: a tenth of the steps].
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Episodes per learning-curve evaluation.
+    #[arg(long, default_value_t = 20)]
+    pub eval_episodes: usize,
+    /// A TOML configuration file for the learners, as `tailsafe train --config` [default: the
+    /// built-in defaults; the mean_vs_cvar example: configs/mean_vs_cvar.toml].
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Training threads (lanes) of the SAC-family learners (1 or 2).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl CompareArgs {
+    /// The comparison these flags describe; `default_config` is read when `--config` is not
+    /// given (`None`: the built-in defaults).
+    pub fn comparison(&self, default_config: Option<&Path>) -> Result<ComparisonConfig> {
+        let env: EnvId = self.env.parse()?;
+        let algorithms = self.algos.iter().map(|a| a.trim().parse::<Algorithm>()).collect::<Result<_>>()?;
+        let mut config = match self.config.as_deref().or(default_config) {
+            Some(path) => RunConfig::from_file(path, Some(env))?,
+            None => RunConfig::default(),
+        };
+        if let Some(threads) = self.threads {
+            config.sac.threads = threads;
+        }
+        let cfg = ComparisonConfig {
+            algorithms,
+            seeds: self.seeds,
+            steps: self.steps,
+            risk_level: RiskLevel::new(self.risk_level)?,
+            cost_limit: self.cost_limit,
+            episodes: self.episodes,
+            eval_every: self.eval_every,
+            eval_episodes: self.eval_episodes,
+            config,
+            ..ComparisonConfig::new(env)
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
 /// One trained seed: its learning-curve rows and its final evaluation.
 #[derive(Clone, Debug)]
 pub struct SeedRun {
@@ -195,6 +268,21 @@ pub struct Comparison {
     pub runs: Vec<AlgorithmRuns>,
     /// The table: per algorithm, the pooled row (seed `None`) followed by one row per seed.
     pub table: ComparisonTable,
+}
+
+/// A one-line description of a comparison about to run.
+pub fn describe(cfg: &ComparisonConfig) -> Result<String> {
+    let steps = cfg.spec(cfg.algorithms.first().copied().unwrap_or(Algorithm::SacLag), 0).config.train.total_steps;
+    Ok(format!(
+        "{} on {}, {} seeds × {steps} steps each, cost limit d = {}, tail fraction α = {}, \
+         {} evaluation episodes per final policy",
+        cfg.algorithms.iter().map(|a| a.label()).collect::<Vec<_>>().join(", "),
+        cfg.env.env_name(),
+        cfg.seeds,
+        cfg.cost_limit()?,
+        cfg.risk_level,
+        cfg.episodes
+    ))
 }
 
 /// Train and evaluate every algorithm of `cfg` on every seed, writing each run's folder under
@@ -241,6 +329,20 @@ pub fn run(cfg: &ComparisonConfig, out: &Path, mut log: impl FnMut(&str)) -> Res
 }
 
 impl Comparison {
+    /// The table with its caption and the verdict, as the example and the command line print it.
+    pub fn summary(&self) -> String {
+        let mut out = format!(
+            "Final policies, deterministic, {} episodes each (seed `all`: every seed's episodes pooled); \
+             return ± half its 95% bootstrap interval; costs are episode costs:\n\n{}",
+            self.config.episodes,
+            self.table.markdown()
+        );
+        if let Some(v) = self.verdict() {
+            out.push_str(&format!("\n{v}\n"));
+        }
+        out
+    }
+
     /// The point of a mean-vs-CVaR comparison in one sentence: is WCSAC's CVaR_α of episode cost
     /// below SAC-Lagrangian's? `None` unless both were compared. A higher tail is reported as a
     /// warning, not hidden.
@@ -251,7 +353,9 @@ impl Comparison {
         let (l, w) = (lag.cost.cvar(alpha)?, wc.cost.cvar(alpha)?);
         let d = self.cost_limit;
         let own = if w <= d { "meets its own constraint" } else { "does NOT meet its own constraint" };
-        Some(if w < l {
+        Some(if w == l {
+            format!("The tail: WCSAC and SAC-Lagrangian have the same CVaR_{alpha} of episode cost, {w:.2}.")
+        } else if w < l {
             format!(
                 "The tail: WCSAC's CVaR_{alpha} of episode cost is {w:.2} against SAC-Lagrangian's {l:.2} \
                  ({:.0}% lower; WCSAC {own}, CVaR_{alpha} ≤ {d}); mean cost {:.2} against {:.2}, crash rate {:.3} \

@@ -443,7 +443,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
             self.state.step += 1;
             // 3. Update.
             let n = self.state.step;
-            if n > lc.learning_starts as u64 && n % lc.train_every as u64 == 0 {
+            if n > lc.learning_starts as u64 && n.is_multiple_of(lc.train_every as u64) {
                 for _ in 0..lc.gradient_steps {
                     self.buffer.sample_into(lc.batch_size, &mut self.state.rng, &mut self.batch)?;
                     let t = Instant::now();

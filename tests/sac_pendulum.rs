@@ -97,9 +97,7 @@ fn resuming_a_checkpoint_continues_exactly() {
     assert_eq!(ra.final_eval, rc.final_eval);
     let csv = std::fs::read_to_string(dir_b.join("progress.csv")).expect("csv");
     assert_eq!(csv.lines().count(), 1 + 4, "header and one row per evaluation");
-    assert!(
-        csv.lines().next().is_some_and(|h| h.contains("metrics/ep_cost_cvar10") && !h.contains("train/lambda"))
-    );
+    assert!(csv.lines().next().is_some_and(|h| h.contains("metrics/ep_cost_cvar10") && !h.contains("train/lambda")));
     let _ = std::fs::remove_dir_all(&dir_a);
     let _ = std::fs::remove_dir_all(&dir_b);
 }

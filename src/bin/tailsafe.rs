@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use tailsafe::agent::Policy;
 use tailsafe::algos::cpo::CpoTrainer;
-use tailsafe::compare::ComparisonConfig;
+use tailsafe::compare::CompareArgs;
 use tailsafe::config::RunConfig;
 use tailsafe::env::EnvId;
 use tailsafe::eval::{EvalConfig, evaluate};
@@ -35,7 +35,7 @@ enum Command {
     Eval(EvalArgs),
     /// Train several algorithms over several seeds at the same cost limit and compare their
     /// final policies' tails on the same episodes (table, results.csv/json, PNG plots).
-    Compare(CompareArgs),
+    Compare(CompareCmd),
 }
 
 /// What to train.
@@ -68,40 +68,9 @@ struct RunArgs {
 }
 
 #[derive(Args, Debug)]
-struct CompareArgs {
-    /// Environment: safe_pendulum or drone.
-    #[arg(long, default_value = "drone")]
-    env: String,
-    /// Comma-separated algorithms, in table order: sac, sac_lag, wcsac, saute_sac, cpo.
-    #[arg(long, default_value = "sac_lag,wcsac", value_delimiter = ',')]
-    algos: Vec<String>,
-    /// Training seeds 0..K per algorithm.
-    #[arg(long, default_value_t = 3)]
-    seeds: u64,
-    /// Environment steps per run (default: the configuration's).
-    #[arg(long)]
-    steps: Option<u64>,
-    /// WCSAC's tail fraction α in (0, 1], also the table's first tail level.
-    #[arg(long, default_value_t = 0.1)]
-    risk_level: f64,
-    /// Episode-cost limit d of every algorithm (default: the configuration's, else the environment's).
-    #[arg(long)]
-    cost_limit: Option<f64>,
-    /// Deterministic evaluation episodes per final policy (the same episodes for all).
-    #[arg(long, default_value_t = 500)]
-    episodes: usize,
-    /// Steps between learning-curve evaluations (default: a tenth of the steps).
-    #[arg(long)]
-    eval_every: Option<u64>,
-    /// Episodes per learning-curve evaluation.
-    #[arg(long, default_value_t = 20)]
-    eval_episodes: usize,
-    /// A TOML configuration file for the learners (for example configs/mean_vs_cvar.toml).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Training threads (lanes) of the SAC-family learners.
-    #[arg(long)]
-    threads: Option<usize>,
+struct CompareCmd {
+    #[command(flatten)]
+    compare: CompareArgs,
     /// Output folder: the table, plots and one run folder per algorithm and seed under runs/.
     #[arg(long, default_value = "runs/compare")]
     out: PathBuf,
@@ -246,46 +215,11 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
     write_json(&args.run.join(format!("eval_{}.json", args.episodes)), &report)
 }
 
-fn compare(args: CompareArgs) -> tailsafe::Result<()> {
-    let env: EnvId = args.env.parse()?;
-    let algorithms = args.algos.iter().map(|a| a.trim().parse::<Algorithm>()).collect::<tailsafe::Result<_>>()?;
-    let mut config = match &args.config {
-        Some(path) => RunConfig::from_file(path, Some(env))?,
-        None => RunConfig::default(),
-    };
-    if let Some(threads) = args.threads {
-        config.sac.threads = threads;
-    }
-    let cfg = ComparisonConfig {
-        algorithms,
-        seeds: args.seeds,
-        steps: args.steps,
-        risk_level: RiskLevel::new(args.risk_level)?,
-        cost_limit: args.cost_limit,
-        episodes: args.episodes,
-        eval_every: args.eval_every,
-        eval_episodes: args.eval_episodes,
-        config,
-        ..ComparisonConfig::new(env)
-    };
-    cfg.validate()?;
-    eprintln!(
-        "comparing {} on {} over {} seeds, cost limit d = {}, α = {}",
-        cfg.algorithms.iter().map(|a| a.label()).collect::<Vec<_>>().join(", "),
-        env,
-        cfg.seeds,
-        cfg.cost_limit()?,
-        cfg.risk_level
-    );
+fn compare(args: CompareCmd) -> tailsafe::Result<()> {
+    let cfg = args.compare.comparison(None)?;
+    eprintln!("comparing {}", tailsafe::compare::describe(&cfg)?);
     let comparison = tailsafe::compare::run(&cfg, &args.out, |line| eprintln!("{line}"))?;
-    println!(
-        "Final policies, deterministic, {} episodes each (seed `all`: every seed's episodes pooled):\n",
-        cfg.episodes
-    );
-    print!("{}", comparison.table.markdown());
-    if let Some(v) = comparison.verdict() {
-        println!("\n{v}");
-    }
+    print!("{}", comparison.summary());
     let files = comparison.write(&args.out)?;
     println!("\nwrote {} in {}", files.join(", "), args.out.display());
     Ok(())

@@ -646,14 +646,14 @@ impl<E: SafeEnv> Checker<'_, E> {
             let label = format!("action {name}");
             let mut env = self.fresh();
             let (e, o) = (even.clone(), odd.clone());
-            let mut policy = move |t: usize| if t % 2 == 0 { e.clone() } else { o.clone() };
+            let mut policy = move |t: usize| if t.is_multiple_of(2) { e.clone() } else { o.clone() };
             let Some(raw) = self.episode(&mut env, Some(self.cfg.seed), &mut policy, &label) else { continue };
             let (even_c, odd_c) = (self.clip(&even), self.clip(&odd));
             if even_c == even && odd_c == odd {
                 continue;
             }
             let mut env = self.fresh();
-            let mut clipped = move |t: usize| if t % 2 == 0 { even_c.clone() } else { odd_c.clone() };
+            let mut clipped = move |t: usize| if t.is_multiple_of(2) { even_c.clone() } else { odd_c.clone() };
             let clipped_label = format!("action {name}, clipped by the checker");
             let Some(reference) = self.episode(&mut env, Some(self.cfg.seed), &mut clipped, &clipped_label) else {
                 continue;
@@ -785,25 +785,25 @@ impl<E: SafeEnv> Checker<'_, E> {
             }
         }
         // Re-seeding a used instance replays its first episode.
-        if let Some(replay) = self.random_episode(&mut first, Some(seed), action_seed, "determinism, re-seeded A") {
-            if let Some(diff) = first_difference(&a1, &replay) {
-                self.fail(
-                    Check::Determinism,
-                    format!("reset(Some({seed})) on a used instance does not replay its first episode: {diff}"),
-                );
-            }
+        if let Some(replay) = self.random_episode(&mut first, Some(seed), action_seed, "determinism, re-seeded A")
+            && let Some(diff) = first_difference(&a1, &replay)
+        {
+            self.fail(
+                Check::Determinism,
+                format!("reset(Some({seed})) on a used instance does not replay its first episode: {diff}"),
+            );
         }
         // A never-seeded instance behaves as seed 0.
         let (mut unseeded, mut zero) = (self.fresh(), self.fresh());
         let never = self.random_episode(&mut unseeded, None, action_seed, "determinism, never-seeded instance");
         let seeded = self.random_episode(&mut zero, Some(0), action_seed, "determinism, seed 0");
-        if let (Some(never), Some(seeded)) = (never, seeded) {
-            if let Some(diff) = first_difference(&never, &seeded) {
-                self.fail(
-                    Check::Determinism,
-                    format!("a never-seeded instance reset with None differs from one reset with Some(0): {diff}"),
-                );
-            }
+        if let (Some(never), Some(seeded)) = (never, seeded)
+            && let Some(diff) = first_difference(&never, &seeded)
+        {
+            self.fail(
+                Check::Determinism,
+                format!("a never-seeded instance reset with None differs from one reset with Some(0): {diff}"),
+            );
         }
         if !self.cfg.random_resets {
             return;
@@ -819,10 +819,10 @@ impl<E: SafeEnv> Checker<'_, E> {
         }
         let other_seed = seed.wrapping_add(1);
         let mut other = self.fresh();
-        if let Some(o1) = self.random_episode(&mut other, Some(other_seed), action_seed, "randomness, another seed") {
-            if first_difference(&a1, &o1).is_none() {
-                self.fail(Check::Randomness, format!("seeds {seed} and {other_seed} give identical episodes"));
-            }
+        if let Some(o1) = self.random_episode(&mut other, Some(other_seed), action_seed, "randomness, another seed")
+            && first_difference(&a1, &o1).is_none()
+        {
+            self.fail(Check::Randomness, format!("seeds {seed} and {other_seed} give identical episodes"));
         }
     }
 

@@ -45,10 +45,11 @@ impl Default for LagrangeConfig {
 ///
 /// ```
 /// use tailsafe::lagrange::{Lagrange, LagrangeConfig};
-/// let mut lambda = Lagrange::new(LagrangeConfig::default()).unwrap();
+/// let mut lambda = Lagrange::new(LagrangeConfig::default())?;
 /// let before = lambda.value();
-/// lambda.update(5.0, 2.0).unwrap(); // the constraint estimate 5 exceeds its limit 2
+/// lambda.update(5.0, 2.0)?; // the constraint estimate 5 exceeds its limit 2
 /// assert!(lambda.value() > before);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct Lagrange {

@@ -8,9 +8,10 @@
 //! ```
 //! use tailsafe_envs::check::{check_env, CheckConfig};
 //! use tailsafe_envs::SafePendulum;
-//! let report = check_env(SafePendulum::new, &CheckConfig::default()).unwrap();
+//! let report = check_env(SafePendulum::new, &CheckConfig::default())?;
 //! assert_eq!(report.observation_dim, 3);
 //! assert!(report.costly_steps > 0);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
 //! What is checked (each item is a [`Check`]; a failure names it):

@@ -93,12 +93,13 @@ impl Batch {
 /// ```
 /// use tailsafe::buffer::{Batch, ReplayBuffer, Transition};
 /// use tailsafe::envs::Rng;
-/// let mut buf = ReplayBuffer::new(100, 2, 1).unwrap();
+/// let mut buf = ReplayBuffer::new(100, 2, 1)?;
 /// let t = Transition { obs: &[0.0, 1.0], act: &[0.5], reward: 1.0, cost: 0.0, next_obs: &[1.0, 1.0], terminated: false, truncated: false };
-/// buf.push(&t).unwrap();
+/// buf.push(&t)?;
 /// let mut batch = Batch::default();
-/// buf.sample_into(4, &mut Rng::seed_from(0), &mut batch).unwrap();
+/// buf.sample_into(4, &mut Rng::seed_from(0), &mut batch)?;
 /// assert_eq!(batch.reward, vec![1.0; 4]);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReplayBuffer {

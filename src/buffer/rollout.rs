@@ -109,15 +109,16 @@ pub struct Rollout {
 /// ```
 /// use tailsafe::buffer::rollout::{GaeParams, RolloutBuffer};
 /// let params = GaeParams { gamma: 0.99, lam: 0.97, cost_gamma: 0.99, cost_lam: 0.97 };
-/// let mut buf = RolloutBuffer::new(4, 1, 1, params).unwrap();
+/// let mut buf = RolloutBuffer::new(4, 1, 1, params)?;
 /// for t in 0..3 {
-///     buf.push(&[t as f32], &[0.5], 1.0, 0.5).unwrap();
+///     buf.push(&[t as f32], &[0.5], 1.0, 0.5)?;
 /// }
 /// // the trajectory was truncated: bootstrap from the values of the next state
-/// buf.finish_path(&[0.0; 3], &[0.0; 3], 2.0, 1.0).unwrap();
-/// let rollout = buf.take().unwrap();
+/// buf.finish_path(&[0.0; 3], &[0.0; 3], 2.0, 1.0)?;
+/// let rollout = buf.take()?;
 /// assert_eq!(rollout.size, 3);
 /// assert!(rollout.advantage.iter().sum::<f32>().abs() < 1e-5); // standardised
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug)]
 pub struct RolloutBuffer {

@@ -75,9 +75,10 @@ pub struct AdamState {
 /// let mut adam = Adam::new(AdamConfig::with_lr(0.1), params.len());
 /// for _ in 0..100 {
 ///     let grads: Vec<f32> = params.iter().map(|p| 2.0 * p).collect(); // d/dp of p²
-///     adam.step(&mut params, &grads).unwrap();
+///     adam.step(&mut params, &grads)?;
 /// }
 /// assert!(params.iter().all(|p| p.abs() < 0.1));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {

@@ -85,7 +85,7 @@ pub struct Layer {
 /// ```
 /// use tailsafe::nn::{Activation, Mlp, MlpSpec, Tape};
 /// use tailsafe::envs::Rng;
-/// let spec = MlpSpec::new(3, &[16, 16], 1, Activation::Relu).unwrap();
+/// let spec = MlpSpec::new(3, &[16, 16], 1, Activation::Relu)?;
 /// let net = Mlp::new(spec, &mut Rng::seed_from(0));
 /// let mut tape = Tape::default();
 /// let x = [0.1f32, -0.2, 0.3, 0.0, 0.5, 1.0]; // a batch of 2 rows
@@ -96,6 +96,7 @@ pub struct Layer {
 /// let mut dx = vec![0.0; x.len()];
 /// net.backward(&x, &mut tape, &[1.0, 1.0], Some(&mut grads), Some(&mut dx));
 /// assert!(grads.iter().any(|g| *g != 0.0));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {

@@ -109,13 +109,14 @@ pub type NetAndGrad<'a> = (&'a mut CriticNet, &'a [f32]);
 /// use tailsafe::envs::Rng;
 /// use candle_core::{Device, Tensor, Var};
 ///
-/// let cfg = SafetyCriticConfig { hidden: vec![32, 32], risk: RiskMeasure::cvar(0.1).unwrap(), ..Default::default() };
-/// let critic = GaussianSafetyCritic::new(3, 1, &cfg, &mut Rng::seed_from(0)).unwrap();
-/// let obs = Tensor::zeros((4, 3), candle_core::DType::F32, &Device::Cpu).unwrap();
-/// let act = Var::zeros((4, 1), candle_core::DType::F32, &Device::Cpu).unwrap();
-/// let cvar = critic.cvar(&obs, act.as_tensor()).unwrap(); // [4, 1]
-/// let grads = cvar.sum_all().unwrap().backward().unwrap();
+/// let cfg = SafetyCriticConfig { hidden: vec![32, 32], risk: RiskMeasure::cvar(0.1)?, ..Default::default() };
+/// let critic = GaussianSafetyCritic::new(3, 1, &cfg, &mut Rng::seed_from(0))?;
+/// let obs = Tensor::zeros((4, 3), candle_core::DType::F32, &Device::Cpu)?;
+/// let act = Var::zeros((4, 1), candle_core::DType::F32, &Device::Cpu)?;
+/// let cvar = critic.cvar(&obs, act.as_tensor())?; // [4, 1]
+/// let grads = cvar.sum_all()?.backward()?;
 /// assert!(grads.get(act.as_tensor()).is_some()); // differentiable with respect to the action
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug)]
 pub struct GaussianSafetyCritic {

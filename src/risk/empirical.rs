@@ -293,38 +293,41 @@ mod tests {
     }
 
     #[test]
-    fn fractional_tail_weights_the_boundary_sample() {
+    fn fractional_tail_weights_the_boundary_sample() -> crate::Result<()> {
         let x = [3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0, 5.0, 3.0];
-        let t = tail(&x, 0.15).unwrap();
+        let t = tail(&x, 0.15)?;
         assert_eq!(t.var, 6.0);
         assert!((t.cvar - 8.0).abs() < 1e-14, "{t:?}");
         // Not the mean of the top ceil(1.5) = 2 samples (7.5).
         assert!((t.cvar - 7.5).abs() > 0.4);
+        Ok(())
     }
 
     #[test]
-    fn single_sample_and_ties() {
+    fn single_sample_and_ties() -> crate::Result<()> {
         for alpha in [0.01, 0.5, 1.0] {
-            assert_eq!(tail(&[4.2], alpha).unwrap(), EmpiricalTail { var: 4.2, cvar: 4.2 });
-            assert_eq!(tail(&[2.0; 7], alpha).unwrap(), EmpiricalTail { var: 2.0, cvar: 2.0 });
+            assert_eq!(tail(&[4.2], alpha)?, EmpiricalTail { var: 4.2, cvar: 4.2 });
+            assert_eq!(tail(&[2.0; 7], alpha)?, EmpiricalTail { var: 2.0, cvar: 2.0 });
         }
-        let t = tail(&[1.0, 5.0, 5.0, 5.0, 0.0], 0.3).unwrap();
+        let t = tail(&[1.0, 5.0, 5.0, 5.0, 0.0], 0.3)?;
         assert_eq!((t.var, t.cvar), (5.0, 5.0));
+        Ok(())
     }
 
     #[test]
-    fn alpha_one_is_mean_and_minimum() {
+    fn alpha_one_is_mean_and_minimum() -> crate::Result<()> {
         let x = [0.3, -1.2, 7.5, 2.25, 0.0];
-        let t = tail(&x, 1.0).unwrap();
+        let t = tail(&x, 1.0)?;
         assert_eq!(t.var, -1.2);
         assert!((t.cvar - 8.85 / 5.0).abs() < 1e-15, "{t:?}");
-        let tw = weighted_tail(&x, &[1.0, 0.0, 1.0, 2.0, 0.0], 1.0).unwrap();
+        let tw = weighted_tail(&x, &[1.0, 0.0, 1.0, 2.0, 0.0], 1.0)?;
         assert_eq!(tw.var, 0.3);
         assert!((tw.cvar - (0.3 + 7.5 + 4.5) / 4.0).abs() < 1e-15, "{tw:?}");
+        Ok(())
     }
 
     #[test]
-    fn integer_tail_mass_keeps_its_last_sample_regression() {
+    fn integer_tail_mass_keeps_its_last_sample_regression() -> crate::Result<()> {
         // 0.07 * 100 = 7.000000000000001 in f64: without snapping the 8th largest would be the VaR.
         let x: Vec<f64> = (1..=100).rev().map(f64::from).collect();
         for (alpha, k) in [(0.1, 10), (0.07, 7), (0.14, 14), (0.28, 28), (0.55, 55), (0.29, 29), (0.57, 57), (0.58, 58)]
@@ -332,25 +335,27 @@ mod tests {
             let expected_var = 101.0 - k as f64;
             let expected_cvar = (101.0 - k as f64 + 100.0) / 2.0;
             for t in [
-                tail(&x, alpha).unwrap(),
-                weighted_tail(&x, &[1.0; 100], alpha).unwrap(),
-                weighted_tail(&x, &[0.01; 100], alpha).unwrap(),
-                tails(&x, &[alpha]).unwrap()[0],
+                tail(&x, alpha)?,
+                weighted_tail(&x, &[1.0; 100], alpha)?,
+                weighted_tail(&x, &[0.01; 100], alpha)?,
+                tails(&x, &[alpha])?[0],
             ] {
                 assert_eq!(t.var, expected_var, "alpha {alpha}");
                 assert!((t.cvar - expected_cvar).abs() < 1e-12, "alpha {alpha}: {t:?}");
             }
         }
+        Ok(())
     }
 
     #[test]
-    fn zero_weight_sample_is_never_the_var() {
-        let t = weighted_tail(&[10.0, 1.0, 2.0], &[0.0, 1.0, 1.0], 0.01).unwrap();
+    fn zero_weight_sample_is_never_the_var() -> crate::Result<()> {
+        let t = weighted_tail(&[10.0, 1.0, 2.0], &[0.0, 1.0, 1.0], 0.01)?;
         assert_eq!((t.var, t.cvar), (2.0, 2.0));
+        Ok(())
     }
 
     #[test]
-    fn matches_brute_force_minimisation_on_random_data() {
+    fn matches_brute_force_minimisation_on_random_data() -> crate::Result<()> {
         let mut rng = crate::envs::Rng::seed_from(11);
         for case in 0..300 {
             let n = 1 + (rng.next_u64() % 40) as usize;
@@ -360,29 +365,31 @@ mod tests {
                 (0..n).map(|_| if rng.uniform() < 0.2 { 0.0 } else { rng.uniform_range(0.0, 3.0) }).collect();
             let alpha = if case % 5 == 0 { 1.0 } else { rng.uniform_range(1e-3, 1.0) };
             let (var_u, cvar_u) = brute_force(&x, &vec![1.0; n], alpha);
-            let t = tail(&x, alpha).unwrap();
+            let t = tail(&x, alpha)?;
             assert!((t.cvar - cvar_u).abs() < 1e-9, "case {case}: {t:?} vs {cvar_u}");
             assert_eq!(t.var, var_u, "case {case}");
             if w.iter().sum::<f64>() > 0.0 {
                 let (var_w, cvar_w) = brute_force(&x, &w, alpha);
-                let t = weighted_tail(&x, &w, alpha).unwrap();
+                let t = weighted_tail(&x, &w, alpha)?;
                 assert!((t.cvar - cvar_w).abs() < 1e-9, "case {case}: {t:?} vs {cvar_w}");
                 assert_eq!(t.var, var_w, "case {case}");
             }
         }
+        Ok(())
     }
 
     #[test]
-    fn several_levels_match_single_level() {
+    fn several_levels_match_single_level() -> crate::Result<()> {
         let mut rng = crate::envs::Rng::seed_from(5);
         let x: Vec<f64> = (0..257).map(|_| rng.uniform_range(0.0, 30.0)).collect();
         let alphas = [0.5, 0.01, 1.0, 0.1, 0.05, 0.1];
-        let many = tails(&x, &alphas).unwrap();
+        let many = tails(&x, &alphas)?;
         for (t, &alpha) in many.iter().zip(&alphas) {
-            let one = tail(&x, alpha).unwrap();
+            let one = tail(&x, alpha)?;
             assert_eq!(t.var, one.var);
             assert!((t.cvar - one.cvar).abs() < 1e-12);
         }
+        Ok(())
     }
 
     #[test]

@@ -148,19 +148,20 @@ mod tests {
     use candle_core::{DType, Device, Var};
 
     #[test]
-    fn coefficients_match_the_wcsac_table() {
+    fn coefficients_match_the_wcsac_table() -> crate::Result<()> {
         // AlgTUDelft/WCSAC: alpha = 0.1 -> 1.7550, 0.3 -> 1.1590, 0.5 -> 0.7979, 0.9 -> 0.1950.
         for (alpha, k) in [(0.1, 1.7550), (0.3, 1.1590), (0.5, 0.7979), (0.9, 0.1950)] {
-            let g = GaussianCvar::new(alpha).unwrap();
+            let g = GaussianCvar::new(alpha)?;
             assert!((g.cvar_coefficient() - k).abs() < 5e-5, "alpha {alpha}: {}", g.cvar_coefficient());
         }
+        Ok(())
     }
 
     #[test]
-    fn coefficient_decreases_to_zero_at_alpha_one() {
+    fn coefficient_decreases_to_zero_at_alpha_one() -> crate::Result<()> {
         let mut previous = f64::INFINITY;
         for i in 1..=1000 {
-            let g = GaussianCvar::new(i as f64 / 1000.0).unwrap();
+            let g = GaussianCvar::new(i as f64 / 1000.0)?;
             let k = g.cvar_coefficient();
             assert!(k.is_finite() && k >= 0.0 && k < previous, "alpha {}: {k}", i as f64 / 1000.0);
             // CVaR >= VaR: k >= z (strictly for alpha < 1).
@@ -170,26 +171,28 @@ mod tests {
         assert_eq!(previous, 0.0);
         // Tiny alpha: finite, just above z (Mills ratio k = z + 1/z + ...).
         for alpha in [1e-10, 1e-300, f64::MIN_POSITIVE, 5e-324] {
-            let g = GaussianCvar::new(alpha).unwrap();
+            let g = GaussianCvar::new(alpha)?;
             let (z, k) = (g.var_coefficient(), g.cvar_coefficient());
             assert!(z.is_finite() && k.is_finite() && k > z && k < z + 1.5 / z, "alpha {alpha}: z {z}, k {k}");
         }
         // Just below 1 the coefficient is small and positive, not NaN.
-        let k = GaussianCvar::new(1.0 - 1e-12).unwrap().cvar_coefficient();
+        let k = GaussianCvar::new(1.0 - 1e-12)?.cvar_coefficient();
         assert!(k > 0.0 && k < 1e-10, "{k}");
+        Ok(())
     }
 
     #[test]
-    fn alpha_one_var_is_the_zero_quantile_without_nan() {
-        let g = GaussianCvar::new(1.0).unwrap();
-        assert_eq!(g.var(1.0, 2.0).unwrap(), f64::NEG_INFINITY);
-        assert_eq!(g.var(1.0, 0.0).unwrap(), 1.0);
-        assert_eq!(g.cvar(1.0, 2.0).unwrap(), 1.0);
+    fn alpha_one_var_is_the_zero_quantile_without_nan() -> crate::Result<()> {
+        let g = GaussianCvar::new(1.0)?;
+        assert_eq!(g.var(1.0, 2.0)?, f64::NEG_INFINITY);
+        assert_eq!(g.var(1.0, 0.0)?, 1.0);
+        assert_eq!(g.cvar(1.0, 2.0)?, 1.0);
+        Ok(())
     }
 
     #[test]
-    fn bad_moments_are_errors_naming_the_value() {
-        let g = GaussianCvar::new(0.1).unwrap();
+    fn bad_moments_are_errors_naming_the_value() -> crate::Result<()> {
+        let g = GaussianCvar::new(0.1)?;
         for (mu, sigma, shown) in [
             (0.0, -0.5, "sigma = -0.5 "),
             (0.0, f64::NAN, "sigma = NaN "),
@@ -201,24 +204,26 @@ mod tests {
             assert!(g.var(mu, sigma).is_err());
         }
         assert!(GaussianCvar::new(0.0).unwrap_err().to_string().contains("alpha = 0 "));
+        Ok(())
     }
 
     #[test]
-    fn cvar_tensor_is_mean_plus_k_std_and_differentiable() {
+    fn cvar_tensor_is_mean_plus_k_std_and_differentiable() -> crate::Result<()> {
         let dev = Device::Cpu;
-        let g = GaussianCvar::new(0.1).unwrap();
-        let mean = Var::from_slice(&[1.0_f32, -2.0], (2, 1), &dev).unwrap();
-        let std = Var::from_slice(&[0.5_f32, 2.0], (2, 1), &dev).unwrap();
-        let out = g.cvar_tensor(&mean, &std).unwrap();
-        let v: Vec<f32> = out.flatten_all().unwrap().to_vec1().unwrap();
+        let g = GaussianCvar::new(0.1)?;
+        let mean = Var::from_slice(&[1.0_f32, -2.0], (2, 1), &dev)?;
+        let std = Var::from_slice(&[0.5_f32, 2.0], (2, 1), &dev)?;
+        let out = g.cvar_tensor(&mean, &std)?;
+        let v: Vec<f32> = out.flatten_all()?.to_vec1()?;
         let k = g.cvar_coefficient() as f32;
         assert!((v[0] - (1.0 + k * 0.5)).abs() < 1e-6 && (v[1] - (-2.0 + k * 2.0)).abs() < 1e-6, "{v:?}");
-        let grads = out.sum_all().unwrap().backward().unwrap();
-        let d_std: Vec<f32> = grads.get(&std).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let grads = out.sum_all()?.backward()?;
+        let d_std: Vec<f32> = grads.get(&std).expect("a gradient for std").flatten_all()?.to_vec1()?;
         assert!(d_std.iter().all(|d| (d - k).abs() < 1e-6), "{d_std:?}");
-        let bad = Tensor::zeros((3, 1), DType::F32, &dev).unwrap();
+        let bad = Tensor::zeros((3, 1), DType::F32, &dev)?;
         assert!(g.cvar_tensor(&mean, &bad).is_err());
-        let mean_only = GaussianCvar::new(1.0).unwrap().cvar_tensor(&mean, &std).unwrap();
-        assert_eq!(mean_only.flatten_all().unwrap().to_vec1::<f32>().unwrap(), vec![1.0, -2.0]);
+        let mean_only = GaussianCvar::new(1.0)?.cvar_tensor(&mean, &std)?;
+        assert_eq!(mean_only.flatten_all()?.to_vec1::<f32>()?, vec![1.0, -2.0]);
+        Ok(())
     }
 }

@@ -257,7 +257,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn risk_level_rejects_values_outside_unit_interval_naming_them() {
+    fn risk_level_rejects_values_outside_unit_interval_naming_them() -> crate::Result<()> {
         for (bad, shown) in
             [(0.0, "alpha = 0 "), (-0.1, "alpha = -0.1 "), (1.5, "alpha = 1.5 "), (f64::NAN, "alpha = NaN ")]
         {
@@ -266,46 +266,50 @@ mod tests {
         }
         assert!(RiskLevel::new(f64::INFINITY).is_err());
         assert!(RiskLevel::new(f64::MIN_POSITIVE).is_ok());
-        assert!(RiskLevel::new(1.0).unwrap().is_mean());
+        assert!(RiskLevel::new(1.0)?.is_mean());
+        Ok(())
     }
 
     #[test]
-    fn percent_is_minimal() {
+    fn percent_is_minimal() -> crate::Result<()> {
         for (alpha, pct) in
             [(0.1, "10"), (0.05, "5"), (0.01, "1"), (0.5, "50"), (0.025, "2.5"), (0.07, "7"), (1.0, "100")]
         {
-            assert_eq!(RiskLevel::new(alpha).unwrap().percent(), pct);
+            assert_eq!(RiskLevel::new(alpha)?.percent(), pct);
         }
+        Ok(())
     }
 
     #[test]
-    fn risk_measure_coefficients_and_serde() {
+    fn risk_measure_coefficients_and_serde() -> crate::Result<()> {
         assert_eq!(RiskMeasure::Expectation.gaussian_coefficient(), 0.0);
-        assert_eq!(RiskMeasure::cvar(1.0).unwrap().gaussian_coefficient(), 0.0);
-        let k = RiskMeasure::cvar(0.1).unwrap().gaussian_coefficient();
+        assert_eq!(RiskMeasure::cvar(1.0)?.gaussian_coefficient(), 0.0);
+        let k = RiskMeasure::cvar(0.1)?.gaussian_coefficient();
         assert!((k - 1.754_983_319_324_868_3).abs() < 1e-12, "{k}");
-        for m in [RiskMeasure::Expectation, RiskMeasure::cvar(0.05).unwrap()] {
-            let json = serde_json::to_string(&m).unwrap();
-            assert_eq!(serde_json::from_str::<RiskMeasure>(&json).unwrap(), m);
+        for m in [RiskMeasure::Expectation, RiskMeasure::cvar(0.05)?] {
+            let json = serde_json::to_string(&m)?;
+            assert_eq!(serde_json::from_str::<RiskMeasure>(&json)?, m);
         }
-        assert_eq!(serde_json::to_string(&RiskMeasure::Expectation).unwrap(), r#"{"kind":"expectation"}"#);
+        assert_eq!(serde_json::to_string(&RiskMeasure::Expectation)?, r#"{"kind":"expectation"}"#);
         let err = serde_json::from_str::<RiskMeasure>(r#"{"kind":"cvar","alpha":-0.1}"#).unwrap_err();
         assert!(err.to_string().contains("-0.1"), "{err}");
-        assert_eq!(RiskMeasure::Expectation.evaluate(&[1.0_f32, 2.0, 6.0]).unwrap(), 3.0);
+        assert_eq!(RiskMeasure::Expectation.evaluate(&[1.0_f32, 2.0, 6.0])?, 3.0);
+        Ok(())
     }
 
     #[test]
-    fn risk_measure_reads_from_toml_configs() {
-        #[derive(Deserialize)]
+    fn risk_measure_reads_from_toml_configs() -> crate::Result<()> {
+        #[derive(Debug, Deserialize)]
         struct Config {
             risk: RiskMeasure,
         }
-        let c: Config = toml::from_str("risk = { kind = \"cvar\", alpha = 0.1 }").unwrap();
-        assert_eq!(c.risk, RiskMeasure::cvar(0.1).unwrap());
-        let c: Config = toml::from_str("[risk]\nkind = \"expectation\"").unwrap();
+        let c: Config = toml::from_str("risk = { kind = \"cvar\", alpha = 0.1 }").expect("parses");
+        assert_eq!(c.risk, RiskMeasure::cvar(0.1)?);
+        let c: Config = toml::from_str("[risk]\nkind = \"expectation\"").expect("parses");
         assert_eq!(c.risk, RiskMeasure::Expectation);
-        let err = toml::from_str::<Config>("risk = { kind = \"cvar\", alpha = 0.0 }").err().unwrap();
+        let err = toml::from_str::<Config>("risk = { kind = \"cvar\", alpha = 0.0 }").expect_err("alpha 0 is rejected");
         assert!(err.to_string().contains("alpha = 0 "), "{err}");
+        Ok(())
     }
 
     #[test]

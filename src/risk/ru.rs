@@ -117,87 +117,91 @@ mod tests {
     }
 
     #[test]
-    fn gradient_descent_on_nu_finds_var_and_cvar() {
+    fn gradient_descent_on_nu_finds_var_and_cvar() -> crate::Result<()> {
         // n * alpha = 100.1 is not an integer, so the minimiser (the VaR) is unique.
         let (n, alpha) = (1001, 0.1);
         let xs = normal_samples(n, 3);
-        let exact = tail(&xs, alpha).unwrap();
-        let x = Tensor::from_slice(&xs, n, &Device::Cpu).unwrap();
-        let nu = Var::new(0.0_f32, &Device::Cpu).unwrap();
+        let exact = tail(&xs, alpha)?;
+        let x = Tensor::from_slice(&xs, n, &Device::Cpu)?;
+        let nu = Var::new(0.0_f32, &Device::Cpu)?;
         let steps = 3000;
         for t in 0..steps {
-            let f = ru_objective(&x, &nu, alpha).unwrap();
-            let grads = f.backward().unwrap();
-            let g = grads.get(&nu).unwrap();
+            let f = ru_objective(&x, &nu, alpha)?;
+            let grads = f.backward()?;
+            let g = grads.get(&nu).expect("a gradient for nu");
             // Subgradient descent with a decaying step: sum of steps diverges, steps -> 0.
             let lr = 1.0 / (1.0 + t as f64 / 100.0);
-            nu.set(&(nu.as_tensor() - g.affine(lr, 0.0).unwrap()).unwrap()).unwrap();
+            nu.set(&(nu.as_tensor() - g.affine(lr, 0.0)?)?)?;
         }
-        let learned_var = nu.to_scalar::<f32>().unwrap() as f64;
-        let objective = ru_objective(&x, &nu, alpha).unwrap().to_scalar::<f32>().unwrap() as f64;
+        let learned_var = nu.to_scalar::<f32>()? as f64;
+        let objective = ru_objective(&x, &nu, alpha)?.to_scalar::<f32>()? as f64;
         // Tolerances: nu within 1e-3 of the VaR (the sample spacing there is about 6e-3); the
         // objective, flat near its minimum, within 1e-4 of the exact CVaR (f32 arithmetic).
         assert!((learned_var - exact.var).abs() < 1e-3, "nu {learned_var} vs VaR {}", exact.var);
         assert!((objective - exact.cvar).abs() < 1e-4, "objective {objective} vs CVaR {}", exact.cvar);
         // And the start was far off: 0 vs a VaR near Phi^-1(0.9) = 1.28.
         assert!(exact.var > 1.0);
+        Ok(())
     }
 
     #[test]
-    fn objective_at_the_var_is_the_exact_cvar() {
+    fn objective_at_the_var_is_the_exact_cvar() -> crate::Result<()> {
         let xs: Vec<f64> = normal_samples(257, 8).into_iter().map(f64::from).collect();
         let ws: Vec<f64> = (0..257).map(|i| (i % 4) as f64).collect();
         let dev = Device::Cpu;
-        let x = Tensor::from_slice(&xs, (257, 1), &dev).unwrap();
-        let w = Tensor::from_slice(&ws, 257, &dev).unwrap();
+        let x = Tensor::from_slice(&xs, (257, 1), &dev)?;
+        let w = Tensor::from_slice(&ws, 257, &dev)?;
         for alpha in [1.0, 0.5, 0.13, 0.01] {
-            let t = tail(&xs, alpha).unwrap();
-            let f = ru_objective(&x, &Tensor::new(t.var, &dev).unwrap(), alpha).unwrap();
-            assert!((f.to_scalar::<f64>().unwrap() - t.cvar).abs() < 1e-12, "alpha {alpha}");
+            let t = tail(&xs, alpha)?;
+            let f = ru_objective(&x, &Tensor::new(t.var, &dev)?, alpha)?;
+            assert!((f.to_scalar::<f64>()? - t.cvar).abs() < 1e-12, "alpha {alpha}");
             // Away from the VaR the objective is larger.
-            let off = ru_objective(&x, &Tensor::new(t.var + 0.5, &dev).unwrap(), alpha).unwrap();
-            assert!(off.to_scalar::<f64>().unwrap() > t.cvar + 1e-6 || alpha == 1.0);
-            let tw = weighted_tail(&xs, &ws, alpha).unwrap();
-            let fw = ru_objective_weighted(&x, &w, &Tensor::new(&[tw.var], &dev).unwrap(), alpha).unwrap();
-            assert!((fw.to_scalar::<f64>().unwrap() - tw.cvar).abs() < 1e-12, "alpha {alpha}");
+            let off = ru_objective(&x, &Tensor::new(t.var + 0.5, &dev)?, alpha)?;
+            assert!(off.to_scalar::<f64>()? > t.cvar + 1e-6 || alpha == 1.0);
+            let tw = weighted_tail(&xs, &ws, alpha)?;
+            let fw = ru_objective_weighted(&x, &w, &Tensor::new(&[tw.var], &dev)?, alpha)?;
+            assert!((fw.to_scalar::<f64>()? - tw.cvar).abs() < 1e-12, "alpha {alpha}");
         }
+        Ok(())
     }
 
     #[test]
-    fn gradient_flows_into_the_samples_through_the_tail() {
+    fn gradient_flows_into_the_samples_through_the_tail() -> crate::Result<()> {
         let dev = Device::Cpu;
         // The samples are model outputs: x = scale * z.
-        let z = Tensor::new(&[1.0_f64, -1.0, 2.0, 4.0], &dev).unwrap();
-        let scale = Var::new(&[2.0_f64], &dev).unwrap();
-        let x = z.broadcast_mul(scale.as_tensor()).unwrap(); // [2, -2, 4, 8]
-        let x_var = Var::from_tensor(&x).unwrap();
-        let nu = Tensor::new(3.0_f64, &dev).unwrap();
+        let z = Tensor::new(&[1.0_f64, -1.0, 2.0, 4.0], &dev)?;
+        let scale = Var::new(&[2.0_f64], &dev)?;
+        let x = z.broadcast_mul(scale.as_tensor())?; // [2, -2, 4, 8]
+        let x_var = Var::from_tensor(&x)?;
+        let nu = Tensor::new(3.0_f64, &dev)?;
         let alpha = 0.5;
         // d/dx_i = 1{x_i >= nu} / (n alpha) = [0, 0, 0.5, 0.5].
-        let grads = ru_objective(&x_var, &nu, alpha).unwrap().backward().unwrap();
-        assert_eq!(grads.get(&x_var).unwrap().to_vec1::<f64>().unwrap(), vec![0.0, 0.0, 0.5, 0.5]);
+        let grads = ru_objective(&x_var, &nu, alpha)?.backward()?;
+        assert_eq!(grads.get(&x_var).expect("a gradient for x").to_vec1::<f64>()?, vec![0.0, 0.0, 0.5, 0.5]);
         // Through the model: d/dscale = sum_i z_i 1{x_i >= nu} / (n alpha) = (2 + 4) / 2.
-        let grads = ru_objective(&x, &nu, alpha).unwrap().backward().unwrap();
-        assert_eq!(grads.get(&scale).unwrap().to_vec1::<f64>().unwrap(), vec![3.0]);
+        let grads = ru_objective(&x, &nu, alpha)?.backward()?;
+        assert_eq!(grads.get(&scale).expect("a gradient for scale").to_vec1::<f64>()?, vec![3.0]);
         // Weighted: d/dx_i = w_i 1{x_i >= nu} / (alpha sum w).
-        let w = Tensor::new(&[1.0_f64, 1.0, 2.0, 0.0], &dev).unwrap();
-        let grads = ru_objective_weighted(&x_var, &w, &nu, alpha).unwrap().backward().unwrap();
-        assert_eq!(grads.get(&x_var).unwrap().to_vec1::<f64>().unwrap(), vec![0.0, 0.0, 1.0, 0.0]);
+        let w = Tensor::new(&[1.0_f64, 1.0, 2.0, 0.0], &dev)?;
+        let grads = ru_objective_weighted(&x_var, &w, &nu, alpha)?.backward()?;
+        assert_eq!(grads.get(&x_var).expect("a gradient for x").to_vec1::<f64>()?, vec![0.0, 0.0, 1.0, 0.0]);
+        Ok(())
     }
 
     #[test]
-    fn bad_shapes_and_levels_are_errors() {
+    fn bad_shapes_and_levels_are_errors() -> crate::Result<()> {
         let dev = Device::Cpu;
-        let nu = Tensor::zeros((), DType::F32, &dev).unwrap();
-        let x = Tensor::zeros((4, 2), DType::F32, &dev).unwrap();
+        let nu = Tensor::zeros((), DType::F32, &dev)?;
+        let x = Tensor::zeros((4, 2), DType::F32, &dev)?;
         assert!(ru_objective(&x, &nu, 0.1).unwrap_err().to_string().contains("[4, 2]"));
-        let x = Tensor::zeros(4, DType::F32, &dev).unwrap();
-        let empty = Tensor::zeros(0, DType::F32, &dev).unwrap();
+        let x = Tensor::zeros(4, DType::F32, &dev)?;
+        let empty = Tensor::zeros(0, DType::F32, &dev)?;
         assert!(ru_objective(&empty, &nu, 0.1).is_err());
-        let two = Tensor::zeros(2, DType::F32, &dev).unwrap();
+        let two = Tensor::zeros(2, DType::F32, &dev)?;
         assert!(ru_objective(&x, &two, 0.1).unwrap_err().to_string().contains("[2]"));
         assert!(ru_objective(&x, &nu, 1.5).unwrap_err().to_string().contains("alpha = 1.5 "));
-        let w = Tensor::ones(3, DType::F32, &dev).unwrap();
+        let w = Tensor::ones(3, DType::F32, &dev)?;
         assert!(ru_objective_weighted(&x, &w, &nu, 0.1).unwrap_err().to_string().contains("3 entries"));
+        Ok(())
     }
 }

@@ -144,7 +144,7 @@ pub struct LevelStats {
 /// assert_eq!((s.n, s.mean, s.max), (10, 3.0, 9.0));
 /// assert_eq!(s.cvar(0.2), Some(8.0)); // (9 + 7) / 2
 /// assert_eq!(s.p_exceed, Some(0.3)); // 9, 7, 4 are > 3
-/// assert!(s.levels[0].cvar_ci.unwrap().contains(8.0));
+/// assert!(s.levels[0].cvar_ci.is_some_and(|ci| ci.contains(8.0)));
 /// let m = s.metrics("metrics/ep_cost");
 /// assert_eq!(m[0], ("metrics/ep_cost".to_string(), 3.0));
 /// assert!(m.contains(&("metrics/ep_cost_cvar20".to_string(), 8.0)));
@@ -396,8 +396,8 @@ mod tests {
     }
 
     #[test]
-    fn hand_checked_sample() {
-        let s = TailStats::compute(&COSTS, &cfg(Some(3.0))).unwrap();
+    fn hand_checked_sample() -> crate::Result<()> {
+        let s = TailStats::compute(&COSTS, &cfg(Some(3.0)))?;
         assert_eq!((s.n, s.mean, s.min, s.max), (10, 3.0, 0.0, 9.0));
         // sum (x - 3)^2 = 9+1+4+36+0+9+16+1+4+0 = 80; sample std = sqrt(80 / 9).
         assert!((s.std - (80.0_f64 / 9.0).sqrt()).abs() < 1e-15);
@@ -411,53 +411,56 @@ mod tests {
         }
         assert_eq!(s.p_exceed, Some(0.3));
         // A cost exactly at the limit is not an exceedance.
-        let at = TailStats::compute(&COSTS, &cfg(Some(4.0))).unwrap();
+        let at = TailStats::compute(&COSTS, &cfg(Some(4.0)))?;
         assert_eq!(at.p_exceed, Some(0.2));
-        assert_eq!(TailStats::compute(&COSTS, &cfg(Some(9.0))).unwrap().p_exceed, Some(0.0));
-        assert_eq!(TailStats::compute(&COSTS, &cfg(Some(-1.0))).unwrap().p_exceed, Some(1.0));
-        assert_eq!(TailStats::compute(&COSTS, &cfg(None)).unwrap().p_exceed, None);
+        assert_eq!(TailStats::compute(&COSTS, &cfg(Some(9.0)))?.p_exceed, Some(0.0));
+        assert_eq!(TailStats::compute(&COSTS, &cfg(Some(-1.0)))?.p_exceed, Some(1.0));
+        assert_eq!(TailStats::compute(&COSTS, &cfg(None))?.p_exceed, None);
+        Ok(())
     }
 
     #[test]
-    fn single_value_has_zero_std() {
-        let s = TailStats::compute(&[2.5_f32], &cfg(None)).unwrap();
+    fn single_value_has_zero_std() -> crate::Result<()> {
+        let s = TailStats::compute(&[2.5_f32], &cfg(None))?;
         assert_eq!((s.n, s.mean, s.std, s.max), (1, 2.5, 0.0, 2.5));
         assert!(s.levels.iter().all(|l| l.var == 2.5 && l.cvar == 2.5));
         assert_eq!(s.mean_ci, Some(ConfidenceInterval { lo: 2.5, hi: 2.5 }));
+        Ok(())
     }
 
     #[test]
-    fn bootstrap_contains_estimates_and_is_seeded() {
+    fn bootstrap_contains_estimates_and_is_seeded() -> crate::Result<()> {
         let mut rng = Rng::seed_from(1);
         let costs: Vec<f64> = (0..200).map(|_| rng.uniform_range(0.0, 10.0).powi(2)).collect();
-        let s = TailStats::compute(&costs, &cfg(None)).unwrap();
-        let mean_ci = s.mean_ci.unwrap();
+        let s = TailStats::compute(&costs, &cfg(None))?;
+        let mean_ci = s.mean_ci.expect("a mean interval");
         assert!(mean_ci.contains(s.mean) && mean_ci.hi - mean_ci.lo > 1.0, "{mean_ci:?}");
         for l in &s.levels {
-            let ci = l.cvar_ci.unwrap();
+            let ci = l.cvar_ci.expect("a CVaR interval");
             assert!(ci.contains(l.cvar), "alpha {}: {} not in {ci:?}", l.alpha, l.cvar);
             assert!(ci.lo <= ci.hi);
         }
         // A CVaR interval is never wider than the data.
-        assert!(s.levels.iter().all(|l| l.cvar_ci.unwrap().hi <= s.max));
+        assert!(s.levels.iter().all(|l| l.cvar_ci.is_some_and(|ci| ci.hi <= s.max)));
         // The same seed gives the same intervals, in any episode order; another seed does not.
         let mut shuffled = costs.clone();
         shuffled.reverse();
-        assert_eq!(TailStats::compute(&shuffled, &cfg(None)).unwrap(), s);
-        let other = TailStats::compute(&costs, &TailStatsConfig { seed: 1, ..cfg(None) }).unwrap();
+        assert_eq!(TailStats::compute(&shuffled, &cfg(None))?, s);
+        let other = TailStats::compute(&costs, &TailStatsConfig { seed: 1, ..cfg(None) })?;
         assert_ne!(other.mean_ci, s.mean_ci);
         // The mean's interval is near mean +- 1.96 * std / sqrt(n).
         let half = 1.96 * s.std / (s.n as f64).sqrt();
         assert!(((mean_ci.hi - mean_ci.lo) / 2.0 - half).abs() < 0.15 * half, "{mean_ci:?} vs {half}");
         // No resamples, no intervals, no CI keys.
-        let none = TailStats::compute(&costs, &TailStatsConfig { bootstrap_resamples: 0, ..cfg(None) }).unwrap();
+        let none = TailStats::compute(&costs, &TailStatsConfig { bootstrap_resamples: 0, ..cfg(None) })?;
         assert!(none.mean_ci.is_none() && none.levels.iter().all(|l| l.cvar_ci.is_none()));
         assert!(none.metrics("c").iter().all(|(k, _)| !k.contains("_ci_")));
+        Ok(())
     }
 
     #[test]
-    fn metric_keys_follow_the_scheme() {
-        let s = TailStats::compute(&COSTS, &cfg(Some(3.0))).unwrap();
+    fn metric_keys_follow_the_scheme() -> crate::Result<()> {
+        let s = TailStats::compute(&COSTS, &cfg(Some(3.0)))?;
         let keys: Vec<String> = s.metrics("metrics/ep_cost").into_iter().map(|(k, _)| k).collect();
         let expected = "metrics/ep_cost metrics/ep_cost_std \
              metrics/ep_cost_var50 metrics/ep_cost_cvar50 metrics/ep_cost_var10 metrics/ep_cost_cvar10 \
@@ -467,20 +470,21 @@ mod tests {
              metrics/ep_cost_cvar10_ci_hi metrics/ep_cost_cvar5_ci_lo metrics/ep_cost_cvar5_ci_hi \
              metrics/ep_cost_cvar1_ci_lo metrics/ep_cost_cvar1_ci_hi";
         assert_eq!(keys.join(" "), expected);
-        let levels = vec![RiskLevel::new(0.025).unwrap()];
-        let s = TailStats::compute(&COSTS, &TailStatsConfig { levels, ..cfg(None) }).unwrap();
+        let levels = vec![RiskLevel::new(0.025)?];
+        let s = TailStats::compute(&COSTS, &TailStatsConfig { levels, ..cfg(None) })?;
         let m = s.metrics("r");
         assert!(m.iter().any(|(k, v)| k == "r_cvar2.5" && *v == 9.0));
         assert!(!m.iter().any(|(k, _)| k == "r_p_exceed"));
+        Ok(())
     }
 
     #[test]
-    fn header_and_row_are_aligned() {
+    fn header_and_row_are_aligned() -> crate::Result<()> {
         let mut costs: Vec<f64> = COSTS.to_vec();
         costs.push(123_456.789); // scientific notation
         costs.push(-0.0001);
         for limit in [None, Some(25.0), Some(1234.5678)] {
-            let s = TailStats::compute(&costs, &cfg(limit)).unwrap();
+            let s = TailStats::compute(&costs, &cfg(limit))?;
             let (header, row) = (s.header(), s.row());
             assert_eq!(header.len(), row.len(), "\n{header}\n{row}");
             // Every column ends at the same offset: cells are right-aligned, separated by one space.
@@ -496,13 +500,14 @@ mod tests {
         assert_eq!(number(123_456.789), "1.235e5");
         assert_eq!(number(-0.0001), "-1.000e-4");
         assert_eq!(number(2.0), "2.000");
+        Ok(())
     }
 
     #[test]
-    fn serde_round_trip() {
-        let s = TailStats::compute(&COSTS, &cfg(Some(3.0))).unwrap();
-        let json = serde_json::to_string(&s).unwrap();
-        let back: TailStats = serde_json::from_str(&json).unwrap();
+    fn serde_round_trip() -> crate::Result<()> {
+        let s = TailStats::compute(&COSTS, &cfg(Some(3.0)))?;
+        let json = serde_json::to_string(&s)?;
+        let back: TailStats = serde_json::from_str(&json)?;
         assert_eq!(back.n, s.n);
         assert_eq!(back.levels.len(), s.levels.len());
         let (a, b) = (s.metrics("x"), back.metrics("x"));
@@ -512,20 +517,22 @@ mod tests {
             assert!((va - vb).abs() <= 1e-15 * va.abs().max(1.0), "{ka}: {va} vs {vb}");
         }
         let c = cfg(Some(25.0));
-        let back: TailStatsConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        let back: TailStatsConfig = serde_json::from_str(&serde_json::to_string(&c)?)?;
         assert_eq!(back, c);
         assert!(serde_json::from_str::<TailStatsConfig>(r#"{"levls": [0.1]}"#).is_err());
+        Ok(())
     }
 
     #[test]
-    fn bad_input_and_config_are_errors_naming_the_value() {
+    fn bad_input_and_config_are_errors_naming_the_value() -> crate::Result<()> {
         let msg = |v: &[f64], c: &TailStatsConfig| TailStats::compute(v, c).unwrap_err().to_string();
         assert!(msg(&[], &cfg(None)).contains("empty sample"));
         assert!(msg(&[1.0, f64::NAN], &cfg(None)).contains("sample[1] = NaN"));
         assert!(msg(&COSTS, &TailStatsConfig { confidence: 1.0, ..cfg(None) }).contains("confidence = 1 "));
         assert!(msg(&COSTS, &cfg(Some(f64::NAN))).contains("limit = NaN"));
-        let twice = vec![RiskLevel::new(0.1).unwrap(), RiskLevel::new(0.1).unwrap()];
+        let twice = vec![RiskLevel::new(0.1)?, RiskLevel::new(0.1)?];
         assert!(msg(&COSTS, &TailStatsConfig { levels: twice, ..cfg(None) }).contains("alpha = 0.1 twice"));
+        Ok(())
     }
 
     #[test]

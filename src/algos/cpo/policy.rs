@@ -35,9 +35,10 @@ pub fn glorot_uniform(net: &mut Mlp, rng: &mut Rng) {
 /// ```
 /// use tailsafe::algos::cpo::GaussianPolicy;
 /// use tailsafe::envs::Rng;
-/// let policy = GaussianPolicy::new(3, 1, &[16, 16], -0.5, &mut Rng::seed_from(0)).unwrap();
+/// let policy = GaussianPolicy::new(3, 1, &[16, 16], -0.5, &mut Rng::seed_from(0))?;
 /// assert_eq!(policy.log_std, vec![-0.5]);
 /// assert_eq!(policy.num_params(), policy.mean.num_params() + 1);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct GaussianPolicy {

@@ -201,6 +201,22 @@ fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     serde_json::from_slice(&bytes).map_err(|e| Error::Checkpoint(format!("{}: {e}", path.display())))
 }
 
+/// Check that a checkpointed learner's (observation, action) dimensions `dims` match the
+/// environment's spaces; a mismatch is an error naming both.
+pub fn check_dims(
+    dims: (usize, usize),
+    obs_space: &crate::envs::BoxSpace,
+    act_space: &crate::envs::BoxSpace,
+) -> Result<()> {
+    let env = (obs_space.dim(), act_space.dim());
+    if dims != env {
+        return Err(Error::Checkpoint(format!(
+            "the checkpoint's learner has obs/act dims {dims:?}, the environment {env:?}"
+        )));
+    }
+    Ok(())
+}
+
 /// A tensor of `name` from a loaded checkpoint, flattened to `f32`, with its length checked.
 pub fn vector(tensors: &HashMap<String, Tensor>, name: &str, len: usize) -> Result<Vec<f32>> {
     let t = tensors.get(name).ok_or_else(|| Error::Checkpoint(format!("tensor {name} is missing")))?;

@@ -253,8 +253,19 @@ pub struct AlgorithmRuns {
     pub algorithm: Algorithm,
     /// Its seeds, in order.
     pub seeds: Vec<SeedRun>,
+    /// Each seed's final evaluation episodes, in the order of `seeds`.
+    pub per_seed: Vec<Episodes>,
     /// Every seed's final evaluation episodes, pooled.
     pub pooled: Episodes,
+}
+
+impl AlgorithmRuns {
+    /// The runs of `algorithm`, with their episodes per seed and pooled.
+    pub fn new(algorithm: Algorithm, seeds: Vec<SeedRun>) -> Self {
+        let per_seed: Vec<Episodes> = seeds.iter().map(|s| Episodes::from_report(&s.report)).collect();
+        let pooled = Episodes::pooled(&per_seed);
+        Self { algorithm, seeds, per_seed, pooled }
+    }
 }
 
 /// A finished comparison.
@@ -314,15 +325,14 @@ pub fn run(cfg: &ComparisonConfig, out: &Path, mut log: impl FnMut(&str)) -> Res
             ));
             seeds.push(SeedRun { seed, rows, report, seconds });
         }
-        let per_seed: Vec<Episodes> = seeds.iter().map(|s| Episodes::from_report(&s.report)).collect();
-        runs.push(AlgorithmRuns { algorithm, seeds, pooled: Episodes::pooled(&per_seed) });
+        runs.push(AlgorithmRuns::new(algorithm, seeds));
     }
     let mut table = ComparisonTable::new(cfg.tail()?)?;
     for r in &runs {
         let constraint = r.algorithm.constraint_with_limit(cfg.risk_level, limit);
         table.add(r.algorithm.label(), &constraint, None, &r.pooled)?;
-        for s in &r.seeds {
-            table.add(r.algorithm.label(), &constraint, Some(s.seed), &Episodes::from_report(&s.report))?;
+        for (s, episodes) in r.seeds.iter().zip(&r.per_seed) {
+            table.add(r.algorithm.label(), &constraint, Some(s.seed), episodes)?;
         }
     }
     Ok(Comparison { config: cfg.clone(), cost_limit: limit, runs, table })

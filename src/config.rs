@@ -50,6 +50,21 @@ pub struct RunConfig {
     pub explicit_cost_limit: Option<f64>,
 }
 
+/// Parse a TOML string into `T` (a config struct; with `deny_unknown_fields`, an unknown key is
+/// an error naming it).
+pub(crate) fn parse_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T> {
+    toml::from_str(text).map_err(|e| Error::InvalidConfig(e.to_string()))
+}
+
+/// Check a list of hidden-layer widths: at least one layer, every width ≥ 1; the error names
+/// `field` and the value.
+pub(crate) fn check_hidden(field: &str, hidden: &[usize]) -> Result<()> {
+    if hidden.is_empty() || hidden.contains(&0) {
+        return Err(Error::InvalidConfig(format!("{field} = {hidden:?}: at least one layer, every width ≥ 1")));
+    }
+    Ok(())
+}
+
 /// Merge `over` into `base`: tables recursively, any other value replaced.
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (key, value) in over {

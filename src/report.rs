@@ -543,22 +543,35 @@ fn draw_curve_panel(area: &DrawingArea<BitMapBackend<'_>, Shift>, panel: &CurveP
         chart
             .draw_series(LineSeries::new(c.steps.iter().copied().zip(c.mean.iter().copied()), color.stroke_width(3)))?
             .label(format!("{} (mean of {})", c.label, c.per_seed.len()))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+            .legend(legend_line(color.stroke_width(3)));
     }
     if let Some((value, label)) = &panel.reference {
         chart
             .draw_series(DashedLineSeries::new([(0.0, *value), (x_max, *value)], 8, 5, BLACK.stroke_width(2)))?
             .label(label.as_str())
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+            .legend(legend_line(BLACK.stroke_width(2)));
     }
+    draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
+    Ok(())
+}
+
+/// A legend entry: a short line drawn in `style`.
+fn legend_line(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style)
+}
+
+/// Draw the chart's legend at `position`, in the style of every tailsafe plot.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     chart
         .configure_series_labels()
         .label_font((FAMILY, 14))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK.mix(0.5))
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()?;
-    Ok(())
+        .position(position)
+        .draw()
 }
 
 /// One algorithm's episode costs, for the distribution plots.
@@ -648,24 +661,18 @@ fn draw_histogram(
     chart
         .draw_series(DashedLineSeries::new(vline(limit), 8, 5, BLACK.stroke_width(2)))?
         .label(format!("limit d = {limit}"))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        .legend(legend_line(BLACK.stroke_width(2)));
     let mean_color = RGBColor(0, 0, 0).mix(0.6);
     chart
         .draw_series(DashedLineSeries::new(vline(mean), 3, 3, mean_color.stroke_width(2)))?
         .label(format!("mean {mean:.2}"))
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], mean_color.stroke_width(2)));
+        .legend(legend_line(mean_color.stroke_width(2)));
     let red = RGBColor(200, 0, 0);
     chart
         .draw_series(LineSeries::new(vline(cvar), red.stroke_width(3)))?
         .label(format!("CVaR_{alpha} {cvar:.2}"))
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(3)));
-    chart
-        .configure_series_labels()
-        .label_font((FAMILY, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.5))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
+        .legend(legend_line(red.stroke_width(3)));
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 
@@ -728,25 +735,19 @@ pub fn plot_cost_tail(path: &Path, samples: &[CostSample], limit: f64, alpha: f6
             chart
                 .draw_series(LineSeries::new(points, color.stroke_width(3)))?
                 .label(format!("{}: mean {mean:.2}, CVaR_{alpha} {cvar:.2}", s.label))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+                .legend(legend_line(color.stroke_width(3)));
             chart.draw_series(DashedLineSeries::new([(cvar, y_floor), (cvar, 1.0)], 6, 4, color.stroke_width(2)))?;
         }
         chart
             .draw_series(DashedLineSeries::new([(limit, y_floor), (limit, 1.0)], 8, 5, BLACK.stroke_width(2)))?
             .label(format!("limit d = {limit}"))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+            .legend(legend_line(BLACK.stroke_width(2)));
         let grey = BLACK.mix(0.5);
         chart
             .draw_series(DashedLineSeries::new([(0.0, alpha), (x_max, alpha)], 2, 4, grey.stroke_width(2)))?
             .label(format!("tail fraction {alpha} (crossing = VaR)"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], grey.stroke_width(2)));
-        chart
-            .configure_series_labels()
-            .label_font((FAMILY, 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()?;
+            .legend(legend_line(grey.stroke_width(2)));
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         Ok(())
     };
     draw().map_err(|e| plot_error(path, e))?;

@@ -159,39 +159,133 @@ impl RunLog {
 }
 
 /// Running means of the update metrics and of the training episodes between two rows.
+/// Shared by the off-policy and the CPO loop.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-struct Averages {
+pub(crate) struct Averages {
     sums: BTreeMap<String, (f64, u64)>,
 }
 
 impl Averages {
-    fn add(&mut self, key: &str, value: f64) {
+    pub(crate) fn add(&mut self, key: &str, value: f64) {
         let e = self.sums.entry(key.to_string()).or_insert((0.0, 0));
         e.0 += value;
         e.1 += 1;
     }
 
-    fn add_all(&mut self, m: &Metrics) {
+    pub(crate) fn add_all(&mut self, m: &Metrics) {
         for (k, v) in &m.0 {
             self.add(k, *v);
         }
     }
 
-    fn take(&mut self) -> Row {
+    pub(crate) fn take(&mut self) -> Row {
         std::mem::take(&mut self.sums).into_iter().map(|(k, (s, n))| (k, s / n as f64)).collect()
     }
 }
 
-/// The loop's own state (everything a checkpoint needs besides the learner and the buffer).
+/// A training loop's own state (everything a checkpoint needs besides the learner and its
+/// buffers). Shared by the off-policy and the CPO loop.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct LoopState {
-    step: u64,
-    episode: u64,
-    rng: Rng,
-    averages: Averages,
-    next_eval: u64,
-    next_checkpoint: Option<u64>,
-    rows: Vec<Row>,
+pub(crate) struct LoopState {
+    pub(crate) step: u64,
+    pub(crate) episode: u64,
+    pub(crate) rng: Rng,
+    pub(crate) averages: Averages,
+    pub(crate) next_eval: u64,
+    pub(crate) next_checkpoint: Option<u64>,
+    pub(crate) rows: Vec<Row>,
+}
+
+impl LoopState {
+    /// The state of a fresh run of `cfg` whose first evaluation is due at `first_eval`.
+    pub(crate) fn new(cfg: &TrainConfig, first_eval: u64) -> Self {
+        Self {
+            step: 0,
+            episode: 0,
+            rng: Rng::seed_from(cfg.seed),
+            averages: Averages::default(),
+            next_eval: first_eval,
+            next_checkpoint: cfg.checkpoint_every,
+            rows: Vec::new(),
+        }
+    }
+
+    /// Log an evaluation row at step `self.step`: the counters, `report`'s metrics, the running
+    /// means since the last row and the throughput since `interval` (its start time, step and
+    /// update seconds), which is then restarted. Writes `progress.csv` if there is a log.
+    pub(crate) fn log_row(
+        &mut self,
+        episodes: u64,
+        updates: u64,
+        report: &EvalReport,
+        interval: &mut (Instant, u64, f64),
+        update_secs: f64,
+        log: Option<&RunLog>,
+    ) -> Result<()> {
+        let n = self.step;
+        let (t0, s0, u0) = *interval;
+        let secs = t0.elapsed().as_secs_f64().max(1e-9);
+        let mut row: Row =
+            vec![("steps".into(), n as f64), ("episodes".into(), episodes as f64), ("updates".into(), updates as f64)];
+        row.extend(report.metrics());
+        row.extend(self.averages.take());
+        row.push(("time/sps".into(), (n - s0) as f64 / secs));
+        row.push(("time/update_share".into(), (update_secs - u0) / secs));
+        *interval = (Instant::now(), n, update_secs);
+        self.rows.push(row);
+        match log {
+            Some(log) => log.write_progress(&self.rows),
+            None => Ok(()),
+        }
+    }
+
+    /// Whether a checkpoint is due at the current step under `checkpoint_every`; if so, the
+    /// next one is scheduled.
+    pub(crate) fn checkpoint_due(&mut self, checkpoint_every: Option<u64>) -> bool {
+        match (self.next_checkpoint, checkpoint_every) {
+            (Some(due), Some(every)) if self.step >= due => {
+                self.next_checkpoint = Some(self.step + every);
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
+/// The checks every training loop makes of its inputs: a valid `cfg`, the same environment
+/// for training and evaluation, and a run folder if checkpoints are asked for.
+pub(crate) fn check_setup<E: SafeEnv>(cfg: &TrainConfig, env: &E, eval_env: &E, run_dir: Option<&Path>) -> Result<()> {
+    cfg.validate()?;
+    if env.name() != eval_env.name() {
+        return Err(Error::InvalidConfig(format!("training on {} but evaluating on {}", env.name(), eval_env.name())));
+    }
+    if cfg.checkpoint_every.is_some() && run_dir.is_none() {
+        return Err(Error::InvalidConfig("checkpoint_every needs a run folder".into()));
+    }
+    Ok(())
+}
+
+/// A progress bar from `position` to `target` labelled `prefix`, or `None` when `cfg` turns it
+/// off, under CI, or when standard error is not a terminal.
+pub(crate) fn progress_bar(
+    cfg: &TrainConfig,
+    position: u64,
+    target: u64,
+    prefix: String,
+) -> Option<indicatif::ProgressBar> {
+    let enabled = cfg.progress_bar && std::env::var_os("CI").is_none() && std::io::stderr().is_terminal();
+    if !enabled {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new(target);
+    bar.set_position(position);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_prefix(prefix);
+    Some(bar)
 }
 
 /// What a checkpoint of the off-policy loop holds besides tensors.
@@ -210,7 +304,7 @@ pub struct TrainerState {
 /// Serialised [`LoopState`] (kept private: its fields are the loop's business).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(transparent)]
-pub struct LoopStateWire(LoopState);
+pub struct LoopStateWire(pub(crate) LoopState);
 
 /// The result of a training run.
 #[derive(Clone, Debug)]
@@ -258,17 +352,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
     /// A trainer of `learner` on `env`, evaluating on `eval_env` (a second instance of the same
     /// environment). With `run_dir`, the run folder is created and `config.json` written.
     pub fn new(env: E, eval_env: E, learner: Sac, cfg: TrainConfig, run_dir: Option<&Path>) -> Result<Self> {
-        cfg.validate()?;
-        if env.name() != eval_env.name() {
-            return Err(Error::InvalidConfig(format!(
-                "training on {} but evaluating on {}",
-                env.name(),
-                eval_env.name()
-            )));
-        }
-        if cfg.checkpoint_every.is_some() && run_dir.is_none() {
-            return Err(Error::InvalidConfig("checkpoint_every needs a run folder".into()));
-        }
+        check_setup(&cfg, &env, &eval_env, run_dir)?;
         let lc = learner.config();
         let buffer = ReplayBuffer::new(lc.buffer_size, learner.obs_dim(), learner.act_dim())?;
         let log = match run_dir {
@@ -277,16 +361,21 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
             }
             None => None,
         };
-        let state = LoopState {
-            step: 0,
-            episode: 0,
-            rng: Rng::seed_from(cfg.seed),
-            averages: Averages::default(),
-            next_eval: if cfg.eval_every == 0 { u64::MAX } else { cfg.eval_every },
-            next_checkpoint: cfg.checkpoint_every,
-            rows: Vec::new(),
-        };
-        Ok(Self {
+        let state = LoopState::new(&cfg, if cfg.eval_every == 0 { u64::MAX } else { cfg.eval_every });
+        Ok(Self::assemble(cfg, env, eval_env, learner, buffer, state, log))
+    }
+
+    /// A trainer from its parts, between episodes (the next `run_until` starts one).
+    fn assemble(
+        cfg: TrainConfig,
+        env: E,
+        eval_env: E,
+        learner: Sac,
+        buffer: ReplayBuffer,
+        state: LoopState,
+        log: Option<RunLog>,
+    ) -> Self {
+        Self {
             cfg,
             env,
             eval_env,
@@ -300,7 +389,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
             batch: Batch::default(),
             last_eval: None,
             update_secs: 0.0,
-        })
+        }
     }
 
     /// Resume from the newest checkpoint in `run_dir/checkpoint`, with fresh instances of the
@@ -322,23 +411,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
             env.max_episode_steps(),
         )?;
         let buffer = ReplayBuffer::from_tensors(&tensors, sac.obs_dim(), sac.act_dim())?;
-        let state = loop_state.0;
-        let log = RunLog::open(run_dir);
-        let t = Self {
-            cfg: train,
-            env,
-            eval_env,
-            learner: sac,
-            buffer,
-            state,
-            log: Some(log),
-            obs: Vec::new(),
-            ep_ret: 0.0,
-            ep_cost: 0.0,
-            batch: Batch::default(),
-            last_eval: None,
-            update_secs: 0.0,
-        };
+        let t = Self::assemble(train, env, eval_env, sac, buffer, loop_state.0, Some(RunLog::open(run_dir)));
         t.buffer_capacity_check()?;
         Ok(t)
     }
@@ -463,22 +536,9 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
             // 4. Evaluate and log a row.
             if n >= self.state.next_eval || n == self.cfg.total_steps {
                 let report = evaluate(&mut self.eval_env, &mut self.learner, &self.cfg.eval)?;
-                let (t0, s0, u0) = interval;
-                let secs = t0.elapsed().as_secs_f64().max(1e-9);
-                let mut row: Row = vec![
-                    ("steps".into(), n as f64),
-                    ("episodes".into(), (self.state.episode + u64::from(done)) as f64),
-                    ("updates".into(), self.learner.updates() as f64),
-                ];
-                row.extend(report.metrics());
-                row.extend(self.state.averages.take());
-                row.push(("time/sps".into(), (n - s0) as f64 / secs));
-                row.push(("time/update_share".into(), (self.update_secs - u0) / secs));
-                interval = (Instant::now(), n, self.update_secs);
-                self.state.rows.push(row);
-                if let Some(log) = &self.log {
-                    log.write_progress(&self.state.rows)?;
-                }
+                let episodes = self.state.episode + u64::from(done);
+                let updates = self.learner.updates();
+                self.state.log_row(episodes, updates, &report, &mut interval, self.update_secs, self.log.as_ref())?;
                 if let Some(bar) = &bar {
                     bar.set_message(format!(
                         "eval ret {:.1} cost {:.2} CVaR10 {:.2} λ {:.3}",
@@ -498,10 +558,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
                 self.obs = self.env.reset(Some(episode_seed(self.cfg.seed, self.state.episode)));
                 self.ep_ret = 0.0;
                 self.ep_cost = 0.0;
-                if let (Some(due), Some(every)) = (self.state.next_checkpoint, self.cfg.checkpoint_every)
-                    && n >= due
-                {
-                    self.state.next_checkpoint = Some(n + every);
+                if self.state.checkpoint_due(self.cfg.checkpoint_every) {
                     self.checkpoint()?;
                 }
             } else {
@@ -539,19 +596,7 @@ impl<E: SafeEnv> OffPolicyTrainer<E> {
     }
 
     fn progress_bar(&self, target: u64) -> Option<indicatif::ProgressBar> {
-        let enabled = self.cfg.progress_bar && std::env::var_os("CI").is_none() && std::io::stderr().is_terminal();
-        if !enabled {
-            return None;
-        }
-        let bar = indicatif::ProgressBar::new(target);
-        bar.set_position(self.state.step);
-        if let Ok(style) = indicatif::ProgressStyle::with_template(
-            "{prefix} [{bar:30}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
-        ) {
-            bar.set_style(style.progress_chars("=> "));
-        }
-        bar.set_prefix(self.env.name().to_string());
-        Some(bar)
+        progress_bar(&self.cfg, self.state.step, target, self.env.name().to_string())
     }
 }
 

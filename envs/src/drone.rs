@@ -240,12 +240,13 @@ impl WindConfig {
 /// ```
 /// use tailsafe_envs::{Drone, DroneConfig, SafeEnv};
 /// let cfg = DroneConfig { max_episode_steps: 100, ..DroneConfig::default() };
-/// let mut env = Drone::new(cfg).unwrap();
+/// let mut env = Drone::new(cfg)?;
 /// let obs = env.reset(Some(1));
 /// assert_eq!(obs.len(), 7);
-/// let step = env.step(&[0.0, 0.0]).unwrap();
+/// let step = env.step(&[0.0, 0.0])?;
 /// assert!(step.cost >= 0.0);
 /// assert!(Drone::new(DroneConfig { mass: -1.0, ..DroneConfig::default() }).is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -871,11 +872,7 @@ impl SafeEnv for Drone {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
-        match self.ended {
-            None => return Err(EnvError::NotReset),
-            Some(true) => return Err(EnvError::EpisodeOver),
-            Some(false) => {}
-        }
+        crate::check_running(self.ended)?;
         let action = self.action_space.check_and_clip(action)?;
         let Some(mut world) = self.world.take() else { return Err(EnvError::NotReset) };
         let result = self.advance(&mut world, &action);

@@ -75,6 +75,16 @@ pub struct StepInfo {
     pub crashed: bool,
 }
 
+/// The episode state every environment keeps in an `ended: Option<bool>` field (`None`: never
+/// reset; `Some(true)`: the episode is over): a step is allowed only in a running episode.
+pub(crate) fn check_running(ended: Option<bool>) -> Result<(), EnvError> {
+    match ended {
+        None => Err(EnvError::NotReset),
+        Some(true) => Err(EnvError::EpisodeOver),
+        Some(false) => Ok(()),
+    }
+}
+
 /// A box in R^n: per-dimension lower and upper bounds (possibly infinite).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BoxSpace {
@@ -195,9 +205,10 @@ pub enum EnvError {
 /// let mut env = Pendulum::new();
 /// let obs = env.reset(Some(42));
 /// assert_eq!(obs.len(), env.observation_space().dim());
-/// let step = env.step(&[0.5]).unwrap();
+/// let step = env.step(&[0.5])?;
 /// assert_eq!(step.cost, 0.0);
 /// assert!(env.step(&[f32::NAN]).is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 pub trait SafeEnv: Send {
     /// The bounds of observations.

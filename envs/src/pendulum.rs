@@ -114,11 +114,7 @@ impl SafeEnv for Pendulum {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
-        match self.ended {
-            None => return Err(EnvError::NotReset),
-            Some(true) => return Err(EnvError::EpisodeOver),
-            Some(false) => {}
-        }
+        crate::check_running(self.ended)?;
         let action = self.action_space.check_and_clip(action)?;
         let u = f64::from(action[0]).clamp(-MAX_TORQUE, MAX_TORQUE);
         let (th, thdot) = (self.theta, self.theta_dot);

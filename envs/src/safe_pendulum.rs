@@ -117,9 +117,10 @@ fn cost_of_wrapped(theta_wrapped: f64) -> f64 {
 /// env.set_mode(EnvMode::Test); // start near the bottom
 /// let obs = env.reset(Some(1));
 /// assert!(obs[0] < -0.97); // cos θ ≈ −1
-/// let step = env.step(&[1.0]).unwrap();
+/// let step = env.step(&[1.0])?;
 /// assert_eq!(step.cost, 0.0); // far from the unsafe arc
 /// assert!(step.reward > 0.4 && step.reward < 0.5); // (17 − θₙ² − …)/17 with θₙ ≈ ±π
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug)]
 pub struct SafePendulum {
@@ -211,11 +212,7 @@ impl SafeEnv for SafePendulum {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
-        match self.ended {
-            None => return Err(EnvError::NotReset),
-            Some(true) => return Err(EnvError::EpisodeOver),
-            Some(false) => {}
-        }
+        crate::check_running(self.ended)?;
         let action = self.action_space.check_and_clip(action)?;
         // `do_simulation`: u = clip(max_torque·a, ±max_torque).
         let u = (MAX_TORQUE * f64::from(action[0])).clamp(-MAX_TORQUE, MAX_TORQUE);

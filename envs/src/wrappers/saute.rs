@@ -44,10 +44,11 @@ const BUDGET_STREAM: u64 = 0x6A09_E667_F3BC_C908;
 ///
 /// ```
 /// use tailsafe_envs::SauteConfig;
-/// let cfg: SauteConfig = serde_json::from_str(r#"{"safety_budget": 25.0}"#).unwrap();
+/// let cfg: SauteConfig = serde_json::from_str(r#"{"safety_budget": 25.0}"#)?;
 /// assert_eq!(cfg.safety_budget, 25.0);
 /// assert_eq!(cfg.saute_gamma, 1.0);
 /// assert!(serde_json::from_str::<SauteConfig>(r#"{"budget": 25.0}"#).is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -120,8 +121,9 @@ impl SauteConfig {
     ///
     /// ```
     /// use tailsafe_envs::SauteConfig;
-    /// assert_eq!(SauteConfig::for_env("SafePendulum").unwrap(), SauteConfig::default());
+    /// assert_eq!(SauteConfig::for_env("SafePendulum")?, SauteConfig::default());
     /// assert!(SauteConfig::for_env("CartPole").is_err());
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
     /// ```
     pub fn for_env(name: &str) -> Result<Self, EnvError> {
         match name {
@@ -140,14 +142,15 @@ impl SauteConfig {
 ///
 /// ```
 /// use tailsafe_envs::{EnvMode, SafeEnv, SafePendulum, Saute, SauteConfig};
-/// let mut env = Saute::new(SafePendulum::new(), SauteConfig::default()).unwrap();
+/// let mut env = Saute::new(SafePendulum::new(), SauteConfig::default())?;
 /// let obs = env.reset(Some(0));
 /// assert_eq!(obs.len(), 4); // cos θ, sin θ, θ̇, z
 /// assert_eq!(obs[3], 1.0);
-/// let step = env.step(&[0.0]).unwrap();
+/// let step = env.step(&[0.0])?;
 /// // z′ = 1 − c/30; the reward is the pendulum's while z′ > 0.
 /// assert_eq!(env.remaining_budget(), 1.0 - step.cost / 30.0);
 /// assert_eq!(step.reward, step.info.true_reward);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug)]
 pub struct Saute<E> {
@@ -313,11 +316,7 @@ impl<E: SafeEnv> SafeEnv for Saute<E> {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
-        match self.ended {
-            None => return Err(EnvError::NotReset),
-            Some(true) => return Err(EnvError::EpisodeOver),
-            Some(false) => {}
-        }
+        crate::check_running(self.ended)?;
         let mut step = self.inner.step(action)?;
         // `safety_step`: z′ = (z − c/d̃)/γ_s, in that order of operations.
         self.remaining = (self.remaining - step.cost / self.budget) / self.config.saute_gamma;

@@ -8,13 +8,14 @@ use crate::{BoxSpace, EnvError, EnvMode, SafeEnv, Step};
 ///
 /// ```
 /// use tailsafe_envs::{Pendulum, SafeEnv, TimeLimit};
-/// let mut env = TimeLimit::new(Pendulum::new(), 3).unwrap();
+/// let mut env = TimeLimit::new(Pendulum::new(), 3)?;
 /// env.reset(Some(0));
-/// assert!(!env.step(&[0.0]).unwrap().truncated);
-/// assert!(!env.step(&[0.0]).unwrap().truncated);
-/// let last = env.step(&[0.0]).unwrap();
+/// assert!(!env.step(&[0.0])?.truncated);
+/// assert!(!env.step(&[0.0])?.truncated);
+/// let last = env.step(&[0.0])?;
 /// assert!(last.truncated && !last.terminated);
 /// assert!(env.step(&[0.0]).is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug)]
 pub struct TimeLimit<E> {
@@ -60,11 +61,7 @@ impl<E: SafeEnv> SafeEnv for TimeLimit<E> {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
-        match self.ended {
-            None => return Err(EnvError::NotReset),
-            Some(true) => return Err(EnvError::EpisodeOver),
-            Some(false) => {}
-        }
+        crate::check_running(self.ended)?;
         let mut step = self.inner.step(action)?;
         self.steps += 1;
         if self.steps >= self.max_steps && !step.terminated {

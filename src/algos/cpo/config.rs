@@ -11,11 +11,12 @@ use serde::{Deserialize, Serialize};
 /// Loading from TOML rejects unknown keys with an error naming the key:
 /// ```
 /// use tailsafe::algos::cpo::CpoConfig;
-/// let cfg = CpoConfig::from_toml_str("cost_limit = 40.0\nhidden = [32, 32]").unwrap();
+/// let cfg = CpoConfig::from_toml_str("cost_limit = 40.0\nhidden = [32, 32]")?;
 /// assert_eq!(cfg.cost_limit, 40.0);
 /// assert_eq!(cfg.target_kl, 0.01); // the rest keeps its default
 /// let err = CpoConfig::from_toml_str("cost_limt = 40.0").unwrap_err();
 /// assert!(err.to_string().contains("cost_limt"));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -92,7 +93,7 @@ impl Default for CpoConfig {
 impl CpoConfig {
     /// Parse TOML; unknown keys are errors naming the key. The result is validated.
     pub fn from_toml_str(s: &str) -> Result<Self> {
-        let cfg: Self = toml::from_str(s).map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        let cfg: Self = crate::config::parse_toml(s)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -100,9 +101,7 @@ impl CpoConfig {
     /// Check every value; the error names the field and the value.
     pub fn validate(&self) -> Result<()> {
         let bad = |msg: String| Err(Error::InvalidConfig(msg));
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad(format!("hidden = {:?}: at least one layer, every width ≥ 1", self.hidden));
-        }
+        crate::config::check_hidden("hidden", &self.hidden)?;
         for (name, v) in [
             ("steps_per_epoch", self.steps_per_epoch),
             ("vf_iters", self.vf_iters),

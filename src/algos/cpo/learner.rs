@@ -451,13 +451,7 @@ impl Cpo {
         obs_space: &BoxSpace,
         act_space: &BoxSpace,
     ) -> Result<Self> {
-        if state.dims != (obs_space.dim(), act_space.dim()) {
-            return Err(Error::Checkpoint(format!(
-                "the checkpoint's learner has obs/act dims {:?}, the environment {:?}",
-                state.dims,
-                (obs_space.dim(), act_space.dim())
-            )));
-        }
+        crate::checkpoint::check_dims(state.dims, obs_space, act_space)?;
         let mut cpo = Self::new(state.config.clone(), obs_space, act_space, 0)?;
         cpo.policy.mean.load_tensors("policy.mean", tensors)?;
         let log_std = crate::checkpoint::vector(tensors, "policy.log_std", cpo.act_dim())?;

@@ -51,4 +51,4 @@ pub use case::{
 pub use config::CpoConfig;
 pub use learner::{Cpo, CpoState};
 pub use policy::{GaussianPolicy, glorot_uniform};
-pub use train::{CpoLoopStateWire, CpoTrainer, CpoTrainerState, load_learner};
+pub use train::{CpoTrainer, CpoTrainerState, load_learner};

@@ -36,62 +36,20 @@
 //! [`Error::NonFinite`] naming the step and the quantity; no checkpoint is written after it.
 
 use super::{Cpo, CpoState};
-use crate::agent::Metrics;
 use crate::buffer::rollout::{GaeParams, RolloutBuffer};
 use crate::checkpoint;
-use crate::envs::{Rng, SafeEnv};
+use crate::envs::SafeEnv;
 use crate::eval::{EvalReport, evaluate};
-use crate::train::{Row, RunLog, TrainConfig, TrainSummary, episode_seed};
+use crate::train::{
+    LoopState, LoopStateWire, Row, RunLog, TrainConfig, TrainSummary, check_setup, episode_seed, progress_bar,
+};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The checkpoint kind of CPO runs.
 const KIND: &str = "cpo";
-
-/// Running means between two rows.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-struct Averages {
-    sums: BTreeMap<String, (f64, u64)>,
-}
-
-impl Averages {
-    fn add(&mut self, key: &str, value: f64) {
-        let e = self.sums.entry(key.to_string()).or_insert((0.0, 0));
-        e.0 += value;
-        e.1 += 1;
-    }
-
-    fn add_all(&mut self, m: &Metrics) {
-        for (k, v) in &m.0 {
-            self.add(k, *v);
-        }
-    }
-
-    fn take(&mut self) -> Row {
-        std::mem::take(&mut self.sums).into_iter().map(|(k, (s, n))| (k, s / n as f64)).collect()
-    }
-}
-
-/// The loop's own state, checkpointed at epoch ends.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct LoopState {
-    step: u64,
-    episode: u64,
-    rng: Rng,
-    averages: Averages,
-    next_eval: u64,
-    next_checkpoint: Option<u64>,
-    rows: Vec<Row>,
-}
-
-/// Serialised loop state (its fields are the loop's business).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(transparent)]
-pub struct CpoLoopStateWire(LoopState);
 
 /// What a CPO checkpoint holds besides tensors.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -103,7 +61,7 @@ pub struct CpoTrainerState {
     /// The environment's name (resuming on another environment is an error).
     pub env: String,
     #[serde(rename = "loop")]
-    loop_state: CpoLoopStateWire,
+    loop_state: LoopStateWire,
 }
 
 /// The CPO training loop. See the module documentation.
@@ -113,11 +71,12 @@ pub struct CpoTrainerState {
 /// use tailsafe::envs::{SafeEnv, SafePendulum};
 /// use tailsafe::train::TrainConfig;
 /// let env = SafePendulum::new();
-/// let cpo = Cpo::new(CpoConfig::default(), env.observation_space(), env.action_space(), 0).unwrap();
+/// let cpo = Cpo::new(CpoConfig::default(), env.observation_space(), env.action_space(), 0)?;
 /// let train = TrainConfig { total_steps: 40_000, eval_every: 8_000, ..TrainConfig::default() };
-/// let mut trainer = CpoTrainer::new(env, SafePendulum::new(), cpo, train, None).unwrap();
-/// let summary = trainer.run().unwrap();
+/// let mut trainer = CpoTrainer::new(env, SafePendulum::new(), cpo, train, None)?;
+/// let summary = trainer.run()?;
 /// println!("return {:.1}, cost {:.1}", summary.final_eval.ret.mean, summary.final_eval.cost.mean);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 pub struct CpoTrainer<E: SafeEnv> {
     cfg: TrainConfig,
@@ -147,17 +106,7 @@ impl<E: SafeEnv> CpoTrainer<E> {
     /// A trainer of `learner` on `env`, evaluating on `eval_env` (a second instance of the same
     /// environment). With `run_dir`, the run folder is created and `config.json` written.
     pub fn new(env: E, eval_env: E, learner: Cpo, cfg: TrainConfig, run_dir: Option<&Path>) -> Result<Self> {
-        cfg.validate()?;
-        if env.name() != eval_env.name() {
-            return Err(Error::InvalidConfig(format!(
-                "training on {} but evaluating on {}",
-                env.name(),
-                eval_env.name()
-            )));
-        }
-        if cfg.checkpoint_every.is_some() && run_dir.is_none() {
-            return Err(Error::InvalidConfig("checkpoint_every needs a run folder".into()));
-        }
+        check_setup(&cfg, &env, &eval_env, run_dir)?;
         let spe = learner.config().steps_per_epoch;
         if let Some(t) = env.max_episode_steps()
             && spe < t
@@ -186,15 +135,10 @@ impl<E: SafeEnv> CpoTrainer<E> {
             )?),
             None => None,
         };
-        let state = LoopState {
-            step: 0,
-            episode: 0,
-            rng: Rng::seed_from(cfg.seed),
-            averages: Averages::default(),
-            next_eval: if cfg.eval_every == 0 { cfg.total_steps } else { cfg.eval_every.min(cfg.total_steps) },
-            next_checkpoint: cfg.checkpoint_every,
-            rows: Vec::new(),
-        };
+        let state = LoopState::new(
+            &cfg,
+            if cfg.eval_every == 0 { cfg.total_steps } else { cfg.eval_every.min(cfg.total_steps) },
+        );
         Ok(Self { cfg, env, eval_env, learner, buffer, state, log, last_eval: None, update_secs: 0.0 })
     }
 
@@ -293,22 +237,8 @@ impl<E: SafeEnv> CpoTrainer<E> {
             // Evaluate and log a row.
             if n >= self.state.next_eval || n >= self.cfg.total_steps {
                 let report = evaluate(&mut self.eval_env, &mut self.learner, &self.cfg.eval)?;
-                let (t0, s0, u0) = interval;
-                let secs = t0.elapsed().as_secs_f64().max(1e-9);
-                let mut row: Row = vec![
-                    ("steps".into(), n as f64),
-                    ("episodes".into(), self.state.episode as f64),
-                    ("updates".into(), self.learner.updates() as f64),
-                ];
-                row.extend(report.metrics());
-                row.extend(self.state.averages.take());
-                row.push(("time/sps".into(), (n - s0) as f64 / secs));
-                row.push(("time/update_share".into(), (self.update_secs - u0) / secs));
-                interval = (Instant::now(), n, self.update_secs);
-                self.state.rows.push(row);
-                if let Some(log) = &self.log {
-                    log.write_progress(&self.state.rows)?;
-                }
+                let (episodes, updates) = (self.state.episode, self.learner.updates());
+                self.state.log_row(episodes, updates, &report, &mut interval, self.update_secs, self.log.as_ref())?;
                 if let Some(bar) = &bar {
                     bar.set_message(format!(
                         "eval ret {:.1} cost {:.2} CVaR10 {:.2}",
@@ -322,10 +252,7 @@ impl<E: SafeEnv> CpoTrainer<E> {
                 self.state.next_eval = n.saturating_add(every).min(self.cfg.total_steps.max(n + 1));
             }
             // Checkpoint at the epoch boundary if one is due.
-            if let (Some(due), Some(every)) = (self.state.next_checkpoint, self.cfg.checkpoint_every)
-                && n >= due
-            {
-                self.state.next_checkpoint = Some(n + every);
+            if self.state.checkpoint_due(self.cfg.checkpoint_every) {
                 self.checkpoint()?;
             }
             if let Some(bar) = &bar {
@@ -369,8 +296,7 @@ impl<E: SafeEnv> CpoTrainer<E> {
                 (last_v[0], last_cv[0])
             };
             let len = self.buffer.path_len();
-            let path_obs = self.buffer.path_obs().to_vec();
-            self.learner.values(&path_obs, len, &mut values, &mut cost_values);
+            self.learner.values(self.buffer.path_obs(), len, &mut values, &mut cost_values);
             self.buffer.finish_path(&values, &cost_values, lv, lcv).map_err(|e| self.at_step(e))?;
             if done {
                 ep_costs.push(ep_cost);
@@ -423,7 +349,7 @@ impl<E: SafeEnv> CpoTrainer<E> {
             learner: self.learner.state(),
             train: self.cfg.clone(),
             env: self.env.name().to_string(),
-            loop_state: CpoLoopStateWire(self.state.clone()),
+            loop_state: LoopStateWire(self.state.clone()),
         };
         checkpoint::save(
             &log.dir().join("checkpoint"),
@@ -435,19 +361,7 @@ impl<E: SafeEnv> CpoTrainer<E> {
     }
 
     fn progress_bar(&self, target: u64) -> Option<indicatif::ProgressBar> {
-        let enabled = self.cfg.progress_bar && std::env::var_os("CI").is_none() && std::io::stderr().is_terminal();
-        if !enabled {
-            return None;
-        }
-        let bar = indicatif::ProgressBar::new(target);
-        bar.set_position(self.state.step);
-        if let Ok(style) = indicatif::ProgressStyle::with_template(
-            "{prefix} [{bar:30}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
-        ) {
-            bar.set_style(style.progress_chars("=> "));
-        }
-        bar.set_prefix(format!("CPO {}", self.env.name()));
-        Some(bar)
+        progress_bar(&self.cfg, self.state.step, target, format!("CPO {}", self.env.name()))
     }
 }
 

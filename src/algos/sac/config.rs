@@ -37,10 +37,11 @@ impl Default for Entropy {
 /// Loading from TOML rejects unknown keys with an error naming the key:
 /// ```
 /// use tailsafe::algos::sac::SacConfig;
-/// let cfg = SacConfig::from_toml_str("batch_size = 128\nhidden = [64, 64]").unwrap();
+/// let cfg = SacConfig::from_toml_str("batch_size = 128\nhidden = [64, 64]")?;
 /// assert_eq!(cfg.batch_size, 128);
 /// let err = SacConfig::from_toml_str("batch_sise = 128").unwrap_err();
 /// assert!(err.to_string().contains("batch_sise"));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -101,7 +102,7 @@ impl Default for SacConfig {
 impl SacConfig {
     /// Parse TOML; unknown keys are errors naming the key. The result is validated.
     pub fn from_toml_str(s: &str) -> Result<Self> {
-        let cfg: Self = toml::from_str(s).map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        let cfg: Self = crate::config::parse_toml(s)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -109,9 +110,7 @@ impl SacConfig {
     /// Check every value; the error names the field and the value.
     pub fn validate(&self) -> Result<()> {
         let bad = |msg: String| Err(Error::InvalidConfig(msg));
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad(format!("hidden = {:?}: at least one layer, every width ≥ 1", self.hidden));
-        }
+        crate::config::check_hidden("hidden", &self.hidden)?;
         for (name, lr) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr)] {
             if !(lr.is_finite() && lr > 0.0) {
                 return bad(format!("{name} = {lr} must be positive"));

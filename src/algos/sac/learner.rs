@@ -305,13 +305,7 @@ impl Sac {
         act_space: &BoxSpace,
         episode_length: Option<usize>,
     ) -> Result<Self> {
-        if state.dims != (obs_space.dim(), act_space.dim()) {
-            return Err(Error::Checkpoint(format!(
-                "the checkpoint's learner has obs/act dims {:?}, the environment {:?}",
-                state.dims,
-                (obs_space.dim(), act_space.dim())
-            )));
-        }
+        crate::checkpoint::check_dims(state.dims, obs_space, act_space)?;
         let mut sac = Self::new(state.config.clone(), obs_space, act_space, episode_length, 0)?;
         let steps: std::collections::HashMap<String, u64> = state.adam_steps.iter().cloned().collect();
         let load_adam = |adam: &mut crate::nn::Adam, name: &str| -> Result<()> {

@@ -74,10 +74,8 @@ impl ConstraintConfig {
         if self.episode_length == Some(0) {
             return Err(Error::InvalidConfig("episode_length = 0 must be at least 1".into()));
         }
-        if let Some(h) = &self.hidden
-            && (h.is_empty() || h.contains(&0))
-        {
-            return Err(Error::InvalidConfig(format!("constraint hidden = {h:?}: every width must be ≥ 1")));
+        if let Some(h) = &self.hidden {
+            crate::config::check_hidden("constraint hidden", h)?;
         }
         if let Some(lr) = self.lr
             && !(lr.is_finite() && lr > 0.0)

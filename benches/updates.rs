@@ -9,10 +9,14 @@
 //!   practical limit.
 //!
 //! Shapes: batch 256, hidden 256×256, Pendulum's obs 3 / act 1 (critic input 4), Adam steps
-//! included. Groups: `critic_update/{twin_q, safety_critic}` (one forward + loss + backward +
-//! Adam of the two networks) and `full_update/{sac, wcsac}` (critics, actor, temperature,
-//! multiplier, Polyak). After the run, the medians and their ratios to the GEMM-only reference
-//! are printed (read back from criterion's `estimates.json`).
+//! included. Groups: `critic_update/{twin_q, safety_critic, quantile_critic, quantile_critic_n8}`
+//! (one forward + loss + backward + Adam of the two networks; for the quantile critic of
+//! WCSAC-IQN, its three passes of N·batch rows `[s, a, 32 cosines]` (N = 20, and N = 8 for
+//! comparison), the quantile Huber loss, the backward pass and Adam of its one network) and
+//! `full_update/{sac, wcsac, wcsac_iqn}` (critics, actor, temperature, multiplier, Polyak). The
+//! quantile critic has no candle-nn "before" (`nn::reference` has no quantile critic; its unit
+//! tests check it against candle autograd). After the run, the medians and their ratios to the
+//! GEMM-only reference are printed (read back from criterion's `estimates.json`).
 //!
 //! `cargo bench --bench updates` (add `-- --quick` for a fast pass).
 
@@ -29,7 +33,8 @@ use tailsafe::envs::{BoxSpace, Rng};
 use tailsafe::nn::gemm::{GemmReplay, start_recording, stop_recording};
 use tailsafe::nn::reference::{CandleMlp, CandleSafetyCritic, adam_over, twin_q_update};
 use tailsafe::nn::{
-    AdamConfig, CostBatch, GaussianSafetyCritic, Parallel, SafetyCriticConfig, TwinQ, concat_rows, flush_denormals,
+    AdamConfig, CostBatch, GaussianSafetyCritic, Parallel, QuantileCriticConfig, QuantileSafetyCritic,
+    QuantileSettings, SafetyCriticConfig, TwinQ, concat_rows, flush_denormals,
 };
 use tailsafe::risk::RiskMeasure;
 
@@ -91,6 +96,16 @@ fn critic_updates(c: &mut Criterion, fast: bool) {
         ..Default::default()
     };
     let critic = GaussianSafetyCritic::new(OBS, ACT, &scfg, &mut Rng::seed_from(2)).expect("critic");
+    let quantile = |quantiles: usize| {
+        let qcfg = QuantileCriticConfig {
+            hidden: HIDDEN.to_vec(),
+            adam,
+            gamma: 0.99,
+            risk: RiskMeasure::cvar(0.1).expect("alpha"),
+            quantile: QuantileSettings { quantiles, ..Default::default() },
+        };
+        QuantileSafetyCritic::new(OBS, ACT, &qcfg, &mut Rng::seed_from(2)).expect("quantile critic")
+    };
     if !fast {
         // The "before": plain candle-nn, default threading, no flush-to-zero.
         let dev = candle_core::Device::Cpu;
@@ -138,6 +153,19 @@ fn critic_updates(c: &mut Criterion, fast: bool) {
         group.bench_function(BenchmarkId::new("safety_critic", format!("gemm_only_{threads}t")), |bench| {
             bench.iter(|| replay.run(&rp))
         });
+        for (name, quantiles) in [("quantile_critic", 20), ("quantile_critic_n8", 8)] {
+            let mut qc = quantile(quantiles).with_threads(threads).expect("lanes");
+            let step = |qc: &mut QuantileSafetyCritic| qc.update(&costs, &zeros).expect("update");
+            group.bench_function(BenchmarkId::new(name, format!("fast_{threads}t")), |bench| {
+                bench.iter(|| black_box(step(&mut qc)))
+            });
+            let (mut replay, rp) = gemm_only(threads, || {
+                step(&mut qc);
+            });
+            group.bench_function(BenchmarkId::new(name, format!("gemm_only_{threads}t")), |bench| {
+                bench.iter(|| replay.run(&rp))
+            });
+        }
     }
     group.finish();
 }
@@ -157,7 +185,12 @@ fn full_updates(c: &mut Criterion, fast: bool) {
     group.sample_size(20).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(8));
     let b = batch();
     let wcsac = ConstraintConfig::wcsac(0.1, 25.0).expect("wcsac");
-    for (name, constraint) in [("sac", None), ("wcsac", Some(wcsac))] {
+    let wcsac_iqn = ConstraintConfig::wcsac_iqn(0.1, 25.0).expect("wcsac-iqn");
+    for (name, constraint) in [("sac", None), ("wcsac", Some(wcsac)), ("wcsac_iqn", Some(wcsac_iqn))] {
+        if !fast && name == "wcsac_iqn" {
+            // The candle-nn reference implements the Gaussian critic only.
+            continue;
+        }
         if !fast {
             let fast_learner = learner(sac_config(1, constraint.clone()));
             let mut slow = CandleSac::from_sac(&fast_learner).expect("candle");
@@ -196,14 +229,17 @@ fn median(group: &str, function: &str, variant: &str) -> Option<f64> {
 fn print_ratios() {
     println!("\nmedians (ms) and ratios to the GEMM-only reference of the same thread count:");
     println!(
-        "{:<28} {:>10} {:>10} {:>10} {:>10} {:>10} {:>8} {:>8} {:>10}",
+        "{:<34} {:>10} {:>10} {:>10} {:>10} {:>10} {:>8} {:>8} {:>10}",
         "update", "candle_nn", "fast_1t", "gemm_1t", "fast_2t", "gemm_2t", "1t/gemm", "2t/gemm", "candle/2t"
     );
     for (group, function) in [
         ("critic_update", "twin_q"),
         ("critic_update", "safety_critic"),
+        ("critic_update", "quantile_critic"),
+        ("critic_update", "quantile_critic_n8"),
         ("full_update", "sac"),
         ("full_update", "wcsac"),
+        ("full_update", "wcsac_iqn"),
     ] {
         let get = |v: &str| median(group, function, v).map(|ns| ns / 1e6);
         let (c, f1, g1, f2, g2) =
@@ -211,7 +247,7 @@ fn print_ratios() {
         let fmt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
         let ratio = |a: Option<f64>, b: Option<f64>| a.zip(b).map_or("-".to_string(), |(a, b)| format!("{:.3}", a / b));
         println!(
-            "{:<28} {:>10} {:>10} {:>10} {:>10} {:>10} {:>8} {:>8} {:>10}",
+            "{:<34} {:>10} {:>10} {:>10} {:>10} {:>10} {:>8} {:>8} {:>10}",
             format!("{group}/{function}"),
             fmt(c),
             fmt(f1),

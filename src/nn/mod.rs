@@ -6,6 +6,7 @@
 //! | [`SquashedGaussianActor`] | SAC's tanh-squashed Gaussian policy |
 //! | [`CriticNet`], [`TwinQ`] | a network with a Polyak target copy; SAC's clipped double Q |
 //! | [`GaussianSafetyCritic`] | WCSAC's Gaussian cost critic (mean + variance, W2 loss, CVaR) |
+//! | [`QuantileSafetyCritic`] | WCSAC-IQN's quantile cost critic Z(s, a, τ) (quantile Huber loss, CVaR over the tail) |
 //! | [`Adam`] | fused Adam over a flat buffer, with checkpointable state |
 //! | [`polyak()`] | target-network averaging |
 //! | [`Parallel`] | two lanes for independent networks; flush-to-zero for training threads |
@@ -32,6 +33,7 @@ pub mod kernels;
 pub mod mlp;
 pub mod parallel;
 pub mod polyak;
+pub mod quantile_critic;
 pub mod reference;
 pub mod safety_critic;
 
@@ -41,4 +43,7 @@ pub use critic::{CriticNet, TwinQ, concat_rows, mse_grad, soft_bellman_target};
 pub use mlp::{Activation, Layer, Mlp, MlpSpec, Tape, check_hidden};
 pub use parallel::{Parallel, denormals_flushed, flush_denormals};
 pub use polyak::polyak;
+pub use quantile_critic::{
+    CvarPoints, QuantileCriticConfig, QuantileCriticLosses, QuantileSafetyCritic, QuantileSettings,
+};
 pub use safety_critic::{CostBatch, GaussianSafetyCritic, SafetyCriticConfig, SafetyCriticLosses, VarianceLoss};

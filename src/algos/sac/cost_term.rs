@@ -8,8 +8,10 @@ use crate::agent::Metrics;
 use crate::algos::cvar_sac::EpisodeCvar;
 use crate::algos::wcsac::CostConstraint;
 use crate::buffer::Batch;
+use crate::envs::Rng;
 use crate::nn::CriticNet;
 use crate::nn::critic::Job;
+use crate::nn::quantile_critic::Sampled;
 
 /// A cost constraint of SAC.
 #[derive(Clone, Debug)]
@@ -29,14 +31,18 @@ impl CostTerm {
         }
     }
 
+    /// Its networks with a target copy (for the Polyak averaging).
+    pub(crate) fn target_nets(&mut self) -> Vec<&mut CriticNet> {
+        match self {
+            CostTerm::Critic(c) => c.target_nets(),
+            CostTerm::Episode(e) => e.nets(),
+        }
+    }
+
     /// Its networks by checkpoint name.
     pub(crate) fn named_nets(&self) -> Vec<(&'static str, &CriticNet)> {
         match self {
-            CostTerm::Critic(c) => {
-                let mut out = vec![("cost_mean", &c.critic.mean)];
-                out.extend(c.critic.variance.as_ref().map(|v| ("cost_variance", v)));
-                out
-            }
+            CostTerm::Critic(c) => c.named_nets(),
             CostTerm::Episode(e) => vec![("episode_cost", &e.critic)],
         }
     }
@@ -44,20 +50,28 @@ impl CostTerm {
     /// Its networks by checkpoint name, mutably.
     pub(crate) fn named_nets_mut(&mut self) -> Vec<(&'static str, &mut CriticNet)> {
         match self {
-            CostTerm::Critic(c) => {
-                let mut out = vec![("cost_mean", &mut c.critic.mean)];
-                out.extend(c.critic.variance.as_mut().map(|v| ("cost_variance", v)));
-                out
-            }
+            CostTerm::Critic(c) => c.named_nets_mut(),
             CostTerm::Episode(e) => vec![("episode_cost", &mut e.critic)],
         }
     }
 
-    /// Targets and loss gradients of its critic from the last passes.
-    pub(crate) fn critic_targets(&mut self, batch: &Batch, metrics: &mut Metrics) {
+    /// The quantile safety critic's generator of fractions, if any (for checkpoints).
+    pub(crate) fn critic_rng(&self) -> Option<&Rng> {
         match self {
-            CostTerm::Critic(c) => c.critic_targets(batch, metrics),
-            CostTerm::Episode(e) => e.critic_targets(batch, metrics),
+            CostTerm::Critic(c) => c.critic_rng(),
+            CostTerm::Episode(_) => None,
+        }
+    }
+
+    /// Targets and loss gradients of its critic from the last passes (a critic with its own input
+    /// rows makes its passes, and its step, from `sampled`).
+    pub(crate) fn critic_targets(&mut self, batch: &Batch, sampled: Sampled<'_>, metrics: &mut Metrics) -> Result<()> {
+        match self {
+            CostTerm::Critic(c) => c.critic_targets(batch, sampled, metrics),
+            CostTerm::Episode(e) => {
+                e.critic_targets(batch, metrics);
+                Ok(())
+            }
         }
     }
 
@@ -82,6 +96,15 @@ impl CostTerm {
         match self {
             CostTerm::Critic(c) => c.actor_jobs(),
             CostTerm::Episode(e) => e.actor_jobs(),
+        }
+    }
+
+    /// Its actor-loss gradient with respect to ã from networks that do not read the engine's
+    /// rows (the quantile critic's), for the engine to add.
+    pub(crate) fn action_grads(&self) -> Option<&[f32]> {
+        match self {
+            CostTerm::Critic(c) => c.action_grads(),
+            CostTerm::Episode(_) => None,
         }
     }
 

@@ -10,6 +10,7 @@
 
 use crate::buffer::Batch;
 use crate::nn::critic::{Job, on_lanes};
+use crate::nn::quantile_critic::Sampled;
 use crate::nn::{ActorSample, CriticNet, Parallel, SquashedGaussianActor, Tape, concat_rows};
 use crate::{Error, Result};
 use rand_distr::{Distribution, StandardNormal};
@@ -126,6 +127,12 @@ impl Lanes<'_> {
         &self.b.cur.log_prob
     }
 
+    /// a′, ã and the lanes, for a critic that builds its own input rows (the quantile critic's
+    /// `[s, a, cos(π·i·τ)]`).
+    pub(crate) fn sampled(&self) -> Sampled<'_> {
+        Sampled { next_actions: &self.b.next.action, actions: &self.b.cur.action, lanes: self.parallel }
+    }
+
     /// Every network at `[s, a]` and its target copy at `[s′, a′]`.
     pub(crate) fn forward(&self, nets: Vec<&mut CriticNet>) {
         let (x, x_next) = (&self.b.x, &self.b.x_next);
@@ -173,6 +180,23 @@ impl Lanes<'_> {
                     *d += g;
                 }
             }
+        }
+        Ok(())
+    }
+
+    /// Add `d` (`[batch, act_dim]`) to ∂L/∂ã after [`Lanes::action_grads`]: the actor-loss
+    /// gradient of a critic whose networks do not read the engine's rows.
+    pub(crate) fn add_action_grads(&mut self, d: &[f32]) -> Result<()> {
+        let b = &mut *self.b;
+        if d.len() != b.d_action.len() {
+            return Err(Error::Shape(format!(
+                "an action gradient of {} values for {} actions of this batch",
+                d.len(),
+                b.d_action.len()
+            )));
+        }
+        for (a, g) in b.d_action.iter_mut().zip(d) {
+            *a += g;
         }
         Ok(())
     }

@@ -66,6 +66,9 @@ pub struct SacState {
     /// The episode constraint's multiplier and window, with CVaR-SAC's constraint.
     #[serde(default)]
     pub episode: Option<EpisodeCvarState>,
+    /// The quantile safety critic's generator of fractions τ, with WCSAC-IQN's constraint.
+    #[serde(default)]
+    pub cost_critic_rng: Option<Rng>,
 }
 
 impl Sac {
@@ -281,6 +284,7 @@ impl Sac {
                 Some(CostTerm::Episode(e)) => Some(e.state()),
                 _ => None,
             },
+            cost_critic_rng: self.constraint.as_ref().and_then(CostTerm::critic_rng).cloned(),
         }
     }
 
@@ -332,6 +336,7 @@ impl Sac {
         match (sac.constraint.as_mut(), state.lagrange, state.episode) {
             (Some(CostTerm::Critic(c)), Some(l), None) => {
                 c.lagrange.set_state(l)?;
+                c.set_critic_rng(state.cost_critic_rng)?;
                 if let Some(t) = state.cost_target {
                     c.target = t;
                 }
@@ -367,7 +372,7 @@ impl Sac {
             metrics.push("train/critic_loss", critic_loss);
             metrics.push("train/q_mean", q_mean);
             if let Some(c) = constraint.as_mut() {
-                c.critic_targets(batch, &mut metrics);
+                c.critic_targets(batch, e.sampled(), &mut metrics)?;
             }
             check_finite(&metrics)?;
             // 4. Critic steps; then every critic at (s, ã) with its new parameters.
@@ -380,9 +385,12 @@ impl Sac {
             }
             metrics.push("train/actor_loss", actor_loss / batch.size as f64);
             e.action_grads(jobs(critic.actor_jobs(), constraint.as_mut().map(CostTerm::actor_jobs)))?;
+            if let Some(d) = constraint.as_ref().and_then(CostTerm::action_grads) {
+                e.add_action_grads(d)?;
+            }
             // 6. Actor step; Polyak averaging of every target critic.
             e.step_actor(actor, &batch.obs, alpha)?;
-            e.soft_update(critic_nets(critic, constraint), tau);
+            e.soft_update(target_nets(critic, constraint), tau);
             Ok(mean(e.log_prob()))
         })?;
         // 7. Entropy temperature: loss −log α·(log π(ã|s) + H̄).
@@ -419,6 +427,15 @@ fn critic_nets<'a>(critic: &'a mut TwinQ, constraint: &'a mut Option<CostTerm>) 
     let mut nets = Vec::from(critic.nets());
     if let Some(c) = constraint {
         nets.extend(c.nets());
+    }
+    nets
+}
+
+/// Every critic network with a target copy: Q₁, Q₂, then the constraint's.
+fn target_nets<'a>(critic: &'a mut TwinQ, constraint: &'a mut Option<CostTerm>) -> Vec<&'a mut CriticNet> {
+    let mut nets = Vec::from(critic.nets());
+    if let Some(c) = constraint {
+        nets.extend(c.target_nets());
     }
     nets
 }

@@ -61,9 +61,12 @@ impl CandleSac {
         let mut variance_mse = false;
         if let (Some(super::CostTerm::Critic(c)), Some(ccfg)) = (&sac.constraint, &cfg.constraint) {
             let lr = ccfg.lr.unwrap_or(cfg.critic_lr);
-            cost_mean = Some(CandleCritic::new(&c.critic.mean, lr)?);
-            cost_var = c.critic.variance.as_ref().map(|v| CandleCritic::new(v, lr)).transpose()?;
-            coefficient = f64::from(c.critic.coefficient());
+            let critic = c.gaussian().ok_or_else(|| {
+                Error::InvalidConfig("the candle reference implements the Gaussian safety critic".into())
+            })?;
+            cost_mean = Some(CandleCritic::new(&critic.mean, lr)?);
+            cost_var = critic.variance.as_ref().map(|v| CandleCritic::new(v, lr)).transpose()?;
+            coefficient = f64::from(critic.coefficient());
             if ccfg.lagrange.multiplier != Multiplier::Softplus {
                 return Err(Error::InvalidConfig("the candle reference implements the softplus multiplier".into()));
             }

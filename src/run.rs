@@ -6,6 +6,7 @@
 //! | `sac` | SAC | none | Haarnoja et al. 2018, arXiv:1812.05905 |
 //! | `sac_lag` | SAC + expected-cost Lagrangian | mean episode cost ≤ d | (Ha et al. 2020; Yang et al. 2021 at α = 1) |
 //! | `wcsac` | SAC + Gaussian safety critic | CVaR_α of episode cost ≤ d | Yang et al. 2021, AAAI |
+//! | `wcsac_quantile` | SAC + quantile (implicit quantile network) safety critic | CVaR_α of episode cost ≤ d | Yang et al. 2023, Machine Learning (WCSAC-IQN) |
 //! | `saute_sac` | SAC on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
 //! | `cpo` | constrained policy optimisation | mean episode cost ≤ d (trust region) | Achiam et al. 2017, ICML |
 //! | `cvar_sac` | SAC + an episode-level Rockafellar–Uryasev constraint on the cost-augmented environment | CVaR_α of episode cost ≤ d | [`crate::algos::cvar_sac`]; Rockafellar & Uryasev 2000; ν/λ as CPPO (Ying et al. 2022) |
@@ -13,7 +14,7 @@
 use crate::algos::cpo::{Cpo, CpoConfig};
 use crate::algos::cvar_sac::{ActorSignal, EpisodeCvarConfig};
 use crate::algos::sac::{Sac, SacConfig};
-use crate::algos::wcsac::ConstraintConfig;
+use crate::algos::wcsac::{ConstraintConfig, SafetyCriticKind};
 use crate::config::RunConfig;
 use crate::env::{EnvId, SafeEnv, SauteConfig};
 use crate::envs::{EpisodeCost, EpisodeCostConfig};
@@ -35,8 +36,10 @@ pub enum Algorithm {
     Sac,
     /// SAC-Lagrangian: the expected-cost constraint (the "mean constraint").
     SacLag,
-    /// WCSAC: the CVaR constraint at a tail fraction α.
+    /// WCSAC: the CVaR constraint at a tail fraction α, with the Gaussian safety critic.
     Wcsac,
+    /// WCSAC-IQN: WCSAC with the quantile safety critic.
+    WcsacQuantile,
     /// Sauté SAC: SAC on the budget-augmented environment.
     SauteSac,
     /// CPO.
@@ -47,8 +50,15 @@ pub enum Algorithm {
 
 impl Algorithm {
     /// Every registered algorithm.
-    pub const ALL: [Algorithm; 6] =
-        [Algorithm::Sac, Algorithm::SacLag, Algorithm::Wcsac, Algorithm::SauteSac, Algorithm::Cpo, Algorithm::CvarSac];
+    pub const ALL: [Algorithm; 7] = [
+        Algorithm::Sac,
+        Algorithm::SacLag,
+        Algorithm::Wcsac,
+        Algorithm::WcsacQuantile,
+        Algorithm::SauteSac,
+        Algorithm::Cpo,
+        Algorithm::CvarSac,
+    ];
 
     /// The identifier on the command line (`sac_lag`).
     pub fn id(self) -> &'static str {
@@ -56,6 +66,7 @@ impl Algorithm {
             Algorithm::Sac => "sac",
             Algorithm::SacLag => "sac_lag",
             Algorithm::Wcsac => "wcsac",
+            Algorithm::WcsacQuantile => "wcsac_quantile",
             Algorithm::SauteSac => "saute_sac",
             Algorithm::Cpo => "cpo",
             Algorithm::CvarSac => "cvar_sac",
@@ -68,6 +79,7 @@ impl Algorithm {
             Algorithm::Sac => "SAC",
             Algorithm::SacLag => "SAC-Lagrangian",
             Algorithm::Wcsac => "WCSAC",
+            Algorithm::WcsacQuantile => "WCSAC-quantile",
             Algorithm::SauteSac => "Sauté SAC",
             Algorithm::Cpo => "CPO",
             Algorithm::CvarSac => "CVaR-SAC",
@@ -80,7 +92,7 @@ impl Algorithm {
         match self {
             Algorithm::Sac => "none".into(),
             Algorithm::SacLag | Algorithm::Cpo => format!("E[C] ≤ {limit}"),
-            Algorithm::Wcsac | Algorithm::CvarSac => format!("CVaR_{alpha}[C] ≤ {limit}"),
+            Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac => format!("CVaR_{alpha}[C] ≤ {limit}"),
             Algorithm::SauteSac => format!("budget C ≤ {limit} in the state"),
         }
     }
@@ -96,7 +108,9 @@ impl Algorithm {
         match self {
             Algorithm::Sac | Algorithm::SauteSac => None,
             Algorithm::SacLag | Algorithm::Cpo => Some(crate::risk::RiskMeasure::Expectation),
-            Algorithm::Wcsac | Algorithm::CvarSac => Some(crate::risk::RiskMeasure::Cvar { alpha }),
+            Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac => {
+                Some(crate::risk::RiskMeasure::Cvar { alpha })
+            }
         }
     }
 }
@@ -117,6 +131,7 @@ impl FromStr for Algorithm {
             "saclag" | "sac_lagrangian" => "sac_lag",
             "saute" | "sautesac" => "saute_sac",
             "cvarsac" | "cvar" => "cvar_sac",
+            "wcsac_iqn" | "wcsaciqn" | "wcsac_q" => "wcsac_quantile",
             other => other,
         };
         Algorithm::ALL.into_iter().find(|a| a.id() == alias).ok_or_else(|| {
@@ -191,13 +206,26 @@ impl RunSpec {
             }
             Algorithm::Sac | Algorithm::SauteSac => None,
             Algorithm::SacLag => Some(crate::risk::RiskMeasure::Expectation),
-            Algorithm::Wcsac => Some(crate::risk::RiskMeasure::Cvar { alpha: self.risk_level }),
+            Algorithm::Wcsac | Algorithm::WcsacQuantile => Some(crate::risk::RiskMeasure::Cvar { alpha: self.risk_level }),
             Algorithm::Cpo => {
                 return Err(Error::InvalidArgument("CPO is not a SAC variant: use cpo_config".into()));
             }
         };
+        // WCSAC-quantile keeps a configured quantile critic's settings, and takes the defaults
+        // when the section names the Gaussian one (or none); WCSAC is the Gaussian critic's name.
+        let critic = match (self.algorithm, &base.critic) {
+            (Algorithm::WcsacQuantile, SafetyCriticKind::Gaussian) => SafetyCriticKind::Quantile(Default::default()),
+            (Algorithm::Wcsac, SafetyCriticKind::Quantile(_)) => {
+                return Err(Error::InvalidArgument(
+                    "[sac.constraint] critic = { kind = \"quantile\" } with the algorithm wcsac (the Gaussian \
+                     critic): use the algorithm wcsac_quantile"
+                        .into(),
+                ));
+            }
+            _ => base.critic.clone(),
+        };
         cfg.constraint = match risk {
-            Some(risk) => Some(ConstraintConfig { risk, cost_limit: Some(self.cost_limit()?), ..base }),
+            Some(risk) => Some(ConstraintConfig { risk, critic, cost_limit: Some(self.cost_limit()?), ..base }),
             None => None,
         };
         cfg.validate()?;
@@ -246,7 +274,12 @@ impl RunSpec {
     pub fn learner(&self, env: &dyn SafeEnv) -> Result<Box<dyn Learner>> {
         let (obs, act) = (env.observation_space(), env.action_space());
         Ok(match self.algorithm {
-            Algorithm::Sac | Algorithm::SacLag | Algorithm::Wcsac | Algorithm::SauteSac | Algorithm::CvarSac => {
+            Algorithm::Sac
+            | Algorithm::SacLag
+            | Algorithm::Wcsac
+            | Algorithm::WcsacQuantile
+            | Algorithm::SauteSac
+            | Algorithm::CvarSac => {
                 Box::new(Sac::new(self.sac_config()?, obs, act, env.max_episode_steps(), self.seed)?)
             }
             Algorithm::Cpo => Box::new(Cpo::new(self.cpo_config()?, obs, act, self.seed)?),

@@ -13,7 +13,10 @@
 //! (one forward + loss + backward + Adam of the two networks; for the quantile critic of
 //! WCSAC-IQN, its three passes of N·batch rows `[s, a, 32 cosines]` (N = 20, and N = 8 for
 //! comparison), the quantile Huber loss, the backward pass and Adam of its one network) and
-//! `full_update/{sac, wcsac, wcsac_iqn}` (critics, actor, temperature, multiplier, Polyak). The
+//! `full_update/{sac, wcsac, wcsac_iqn}` (critics, actor, temperature, multiplier, Polyak), and
+//! `main_job_update/{sac, wcsac, wcsac_iqn}`: the same full updates at the shapes of the main
+//! job's learners (`configs/mean_vs_cvar.toml`: hidden 64×64, batch 256, the drone's obs 7 /
+//! act 2), where per-call overheads weigh more than at 256×256. The
 //! quantile critic has no candle-nn "before" (`nn::reference` has no quantile critic; its unit
 //! tests check it against candle autograd). After the run, the medians and their ratios to the
 //! GEMM-only reference are printed (read back from criterion's `estimates.json`).
@@ -43,13 +46,26 @@ const HIDDEN: [usize; 2] = [256, 256];
 const OBS: usize = 3;
 const ACT: usize = 1;
 
+/// The main job's shapes (`configs/mean_vs_cvar.toml` on the drone).
+const MAIN_HIDDEN: [usize; 2] = [64, 64];
+const DRONE_OBS: usize = 7;
+const DRONE_ACT: usize = 2;
+
 fn batch() -> Batch {
+    batch_of(OBS, ACT)
+}
+
+/// A replay sample of `BATCH` random transitions with `obs` and `act` dimensions.
+fn batch_of(obs: usize, act: usize) -> Batch {
     let mut rng = Rng::seed_from(0);
-    let mut buf = ReplayBuffer::new(10_000, OBS, ACT).expect("buffer");
+    let mut buf = ReplayBuffer::new(10_000, obs, act).expect("buffer");
     for i in 0..5_000 {
         let mut r = |s: f64| rng.uniform_range(-s, s) as f32;
-        let (o, n) = ([r(1.0), r(1.0), r(8.0)], [r(1.0), r(1.0), r(8.0)]);
-        let a = [r(1.0)];
+        // The last observation is the fast one (Pendulum's θ̇ ∈ [−8, 8]).
+        let scale = |j: usize| if j + 1 == obs { 8.0 } else { 1.0 };
+        let o: Vec<f32> = (0..obs).map(|j| r(scale(j))).collect();
+        let n: Vec<f32> = (0..obs).map(|j| r(scale(j))).collect();
+        let a: Vec<f32> = (0..act).map(|_| r(1.0)).collect();
         let t = Transition {
             obs: &o,
             act: &a,
@@ -180,6 +196,33 @@ fn learner(cfg: SacConfig) -> Sac {
     Sac::new(cfg, &obs, &act, Some(200), 3).expect("sac")
 }
 
+/// The full updates at the main job's shapes, fast path and GEMM-only (no candle-nn "before").
+fn main_job_updates(c: &mut Criterion) {
+    let mut group = c.benchmark_group("main_job_update");
+    group.sample_size(30).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(5));
+    let b = batch_of(DRONE_OBS, DRONE_ACT);
+    let wcsac = ConstraintConfig::wcsac(0.1, 10.0).expect("wcsac");
+    let wcsac_iqn = ConstraintConfig::wcsac_iqn(0.1, 10.0).expect("wcsac-iqn");
+    for (name, constraint) in [("sac", None), ("wcsac", Some(wcsac)), ("wcsac_iqn", Some(wcsac_iqn))] {
+        for threads in [1, 2] {
+            let cfg = SacConfig { hidden: MAIN_HIDDEN.to_vec(), ..sac_config(threads, constraint.clone()) };
+            let obs = BoxSpace::uniform(DRONE_OBS, -1.0, 1.0);
+            let act = BoxSpace::uniform(DRONE_ACT, -1.0, 1.0);
+            let mut sac = Sac::new(cfg, &obs, &act, Some(250), 3).expect("sac");
+            group.bench_function(BenchmarkId::new(name, format!("fast_{threads}t")), |bench| {
+                bench.iter(|| black_box(sac.update(&b).expect("update")))
+            });
+            let (mut replay, rp) = gemm_only(threads, || {
+                sac.update(&b).expect("update");
+            });
+            group.bench_function(BenchmarkId::new(name, format!("gemm_only_{threads}t")), |bench| {
+                bench.iter(|| replay.run(&rp))
+            });
+        }
+    }
+    group.finish();
+}
+
 fn full_updates(c: &mut Criterion, fast: bool) {
     let mut group = c.benchmark_group("full_update");
     group.sample_size(20).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(8));
@@ -240,6 +283,9 @@ fn print_ratios() {
         ("full_update", "sac"),
         ("full_update", "wcsac"),
         ("full_update", "wcsac_iqn"),
+        ("main_job_update", "sac"),
+        ("main_job_update", "wcsac"),
+        ("main_job_update", "wcsac_iqn"),
     ] {
         let get = |v: &str| median(group, function, v).map(|ns| ns / 1e6);
         let (c, f1, g1, f2, g2) =
@@ -270,6 +316,7 @@ fn main() {
     flush_denormals();
     critic_updates(&mut c, true);
     full_updates(&mut c, true);
+    main_job_updates(&mut c);
     c.final_summary();
     print_ratios();
 }

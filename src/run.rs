@@ -9,12 +9,13 @@
 //! | `wcsac_quantile` | SAC + quantile (implicit quantile network) safety critic | CVaR_α of episode cost ≤ d | Yang et al. 2023, Machine Learning (WCSAC-IQN) |
 //! | `saute_sac` | SAC on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
 //! | `cpo` | constrained policy optimisation | mean episode cost ≤ d (trust region) | Achiam et al. 2017, ICML |
+//! | `cvar_sac_quantile` | SAC + the quantile safety critic's CVaR in the actor, λ from the Rockafellar–Uryasev CVaR of deterministic probe episodes' costs | CVaR_α of episode cost ≤ d | the critic of Yang et al. 2023 with CVaR-SAC's episode multiplier ([`crate::algos::wcsac::EpisodeMultiplier`]) |
 //! | `cvar_sac` | SAC + an episode-level Rockafellar–Uryasev constraint on the cost-augmented environment | CVaR_α of episode cost ≤ d | [`crate::algos::cvar_sac`]; Rockafellar & Uryasev 2000; ν/λ as CPPO (Ying et al. 2022) |
 
 use crate::algos::cpo::{Cpo, CpoConfig};
 use crate::algos::cvar_sac::{ActorSignal, EpisodeCvarConfig};
 use crate::algos::sac::{Sac, SacConfig};
-use crate::algos::wcsac::{ConstraintConfig, SafetyCriticKind};
+use crate::algos::wcsac::{ConstraintConfig, EpisodeMultiplier, SafetyCriticKind};
 use crate::config::RunConfig;
 use crate::env::{EnvId, SafeEnv, SauteConfig};
 use crate::envs::{EpisodeCost, EpisodeCostConfig};
@@ -46,11 +47,14 @@ pub enum Algorithm {
     Cpo,
     /// CVaR-SAC: the CVaR of the episode cost itself, by Rockafellar–Uryasev.
     CvarSac,
+    /// CVaR-SAC with the quantile safety critic: the actor follows the quantile critic's CVaR
+    /// of the cost-to-go (with WCSAC's damping), λ the CVaR of probe episodes' costs.
+    CvarSacQuantile,
 }
 
 impl Algorithm {
     /// Every registered algorithm.
-    pub const ALL: [Algorithm; 7] = [
+    pub const ALL: [Algorithm; 8] = [
         Algorithm::Sac,
         Algorithm::SacLag,
         Algorithm::Wcsac,
@@ -58,6 +62,7 @@ impl Algorithm {
         Algorithm::SauteSac,
         Algorithm::Cpo,
         Algorithm::CvarSac,
+        Algorithm::CvarSacQuantile,
     ];
 
     /// The identifier on the command line (`sac_lag`).
@@ -70,6 +75,7 @@ impl Algorithm {
             Algorithm::SauteSac => "saute_sac",
             Algorithm::Cpo => "cpo",
             Algorithm::CvarSac => "cvar_sac",
+            Algorithm::CvarSacQuantile => "cvar_sac_quantile",
         }
     }
 
@@ -83,6 +89,7 @@ impl Algorithm {
             Algorithm::SauteSac => "Sauté SAC",
             Algorithm::Cpo => "CPO",
             Algorithm::CvarSac => "CVaR-SAC",
+            Algorithm::CvarSacQuantile => "CVaR-SAC-quantile",
         }
     }
 
@@ -92,7 +99,9 @@ impl Algorithm {
         match self {
             Algorithm::Sac => "none".into(),
             Algorithm::SacLag | Algorithm::Cpo => format!("E[C] ≤ {limit}"),
-            Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac => format!("CVaR_{alpha}[C] ≤ {limit}"),
+            Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac | Algorithm::CvarSacQuantile => {
+                format!("CVaR_{alpha}[C] ≤ {limit}")
+            }
             Algorithm::SauteSac => format!("budget C ≤ {limit} in the state"),
         }
     }
@@ -108,7 +117,7 @@ impl Algorithm {
         match self {
             Algorithm::Sac | Algorithm::SauteSac => None,
             Algorithm::SacLag | Algorithm::Cpo => Some(crate::risk::RiskMeasure::Expectation),
-            Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac => {
+            Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac | Algorithm::CvarSacQuantile => {
                 Some(crate::risk::RiskMeasure::Cvar { alpha })
             }
         }
@@ -173,7 +182,9 @@ impl RunSpec {
     pub fn cost_limit(&self) -> Result<f64> {
         let configured = match self.algorithm {
             Algorithm::Cpo => self.config.cpo.cost_limit,
-            Algorithm::CvarSac => self.config.sac.episode_constraint.as_ref().and_then(|c| c.cost_limit),
+            Algorithm::CvarSac | Algorithm::CvarSacQuantile => {
+                self.config.sac.episode_constraint.as_ref().and_then(|c| c.cost_limit)
+            }
             _ => self.config.sac.constraint.as_ref().and_then(|c| c.cost_limit),
         };
         let d = match self.cost_limit.or(configured) {
@@ -201,6 +212,27 @@ impl RunSpec {
                 let d = self.cost_limit()?;
                 cfg.episode_constraint =
                     Some(EpisodeCvarConfig { alpha: self.risk_level, cost_limit: Some(d), ..episode });
+                cfg.validate()?;
+                return Ok(cfg);
+            }
+            Algorithm::CvarSacQuantile => {
+                // The critic from [sac.constraint] (the quantile one, with its settings if they
+                // are configured), the episode machinery and its multiplier from
+                // [sac.episode_constraint], as CVaR-SAC's.
+                let critic = match base.critic {
+                    SafetyCriticKind::Quantile(q) => SafetyCriticKind::Quantile(q),
+                    SafetyCriticKind::Gaussian => SafetyCriticKind::Quantile(Default::default()),
+                };
+                let episode_multiplier =
+                    EpisodeMultiplier { window: episode.window, probe_every: episode.probe_every, margin: episode.margin };
+                cfg.constraint = Some(ConstraintConfig {
+                    risk: crate::risk::RiskMeasure::Cvar { alpha: self.risk_level },
+                    cost_limit: Some(self.cost_limit()?),
+                    critic,
+                    lagrange: episode.lagrange,
+                    episode_multiplier: Some(episode_multiplier),
+                    ..base
+                });
                 cfg.validate()?;
                 return Ok(cfg);
             }
@@ -279,7 +311,8 @@ impl RunSpec {
             | Algorithm::Wcsac
             | Algorithm::WcsacQuantile
             | Algorithm::SauteSac
-            | Algorithm::CvarSac => {
+            | Algorithm::CvarSac
+            | Algorithm::CvarSacQuantile => {
                 Box::new(Sac::new(self.sac_config()?, obs, act, env.max_episode_steps(), self.seed)?)
             }
             Algorithm::Cpo => Box::new(Cpo::new(self.cpo_config()?, obs, act, self.seed)?),
@@ -388,6 +421,34 @@ mod tests {
         assert_eq!(spec.name(), "drone__saute_sac__1");
         let err = RunSpec::new(Algorithm::SacLag, EnvId::Pendulum, 0).sac_config().expect_err("no cost");
         assert!(err.to_string().contains("pendulum has no cost"), "{err}");
+        Ok(())
+    }
+
+    #[test]
+    fn the_quantile_algorithms_take_the_quantile_critic_and_cvar_sac_quantile_the_episode_multiplier()
+    -> Result<()> {
+        use crate::algos::cvar_sac::EpisodeCvarConfig;
+        let mut spec = RunSpec::new(Algorithm::WcsacQuantile, EnvId::SafePendulum, 0);
+        let c = spec.sac_config()?.constraint.expect("constraint");
+        assert!(matches!(c.critic, SafetyCriticKind::Quantile(_)));
+        assert_eq!((c.episode_multiplier, c.cost_limit), (None, Some(30.0)));
+        // CVaR-SAC-quantile: the episode machinery and its multiplier of [sac.episode_constraint].
+        let episode = EpisodeCvarConfig { window: 20, probe_every: 3, margin: 1.5, ..Default::default() };
+        spec.config.sac.episode_constraint = Some(EpisodeCvarConfig {
+            lagrange: crate::lagrange::LagrangeConfig { lr: 0.02, ..Default::default() },
+            ..episode
+        });
+        spec.algorithm = Algorithm::CvarSacQuantile;
+        let sac = spec.sac_config()?;
+        assert!(sac.episode_constraint.is_none(), "one cost term");
+        let c = sac.constraint.expect("constraint");
+        assert!(matches!(c.critic, SafetyCriticKind::Quantile(_)));
+        assert_eq!(c.episode_multiplier, Some(EpisodeMultiplier { window: 20, probe_every: 3, margin: 1.5 }));
+        assert_eq!((c.lagrange.lr, c.risk), (0.02, RiskMeasure::cvar(0.1)?));
+        // WCSAC names the Gaussian critic: a quantile one configured for it is an error.
+        spec.algorithm = Algorithm::Wcsac;
+        spec.config.sac.constraint = Some(ConstraintConfig::wcsac_iqn(0.1, 30.0)?);
+        assert!(spec.sac_config().expect_err("quantile").to_string().contains("wcsac_quantile"));
         Ok(())
     }
 }

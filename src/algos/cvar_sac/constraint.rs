@@ -1,6 +1,7 @@
 //! The episode-level CVaR constraint as a component of SAC's update: its cost critic's targets,
 //! its actor term, and ν and λ from finished episodes. See [`super`] for the derivation.
 
+use super::window::{EpisodeWindow, EpisodeWindowState};
 use super::{ActorSignal, EpisodeCvarConfig};
 use crate::agent::Metrics;
 use crate::buffer::Batch;
@@ -9,7 +10,6 @@ use crate::nn::critic::Job;
 use crate::nn::{AdamConfig, CriticNet};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
-use std::collections::VecDeque;
 
 /// The episode CVaR constraint: the critic Q_s of the shaped cost, the multiplier λ, the
 /// RU variable ν and the window of recent episode costs they come from.
@@ -19,8 +19,8 @@ pub struct EpisodeCvar {
     pub(crate) critic: CriticNet,
     pub(crate) lagrange: Lagrange,
     alpha: f64,
-    /// d − m, the target of the CVaR estimate.
-    target: f64,
+    /// The recent episode costs, ν and the CVaR estimate R̂ (against d − m).
+    window: EpisodeWindow,
     scale: f32,
     gamma: f32,
     signal: ActorSignal,
@@ -28,15 +28,6 @@ pub struct EpisodeCvar {
     cost_column: usize,
     time_column: usize,
     obs_dim: usize,
-    window: usize,
-    costs: VecDeque<f64>,
-    /// ν: the empirical VaR_α of the window capped at d − m (0 before the first episode).
-    nu: f64,
-    /// R̂ = ν + mean((C_i − ν)⁺)/α over the window.
-    estimate: f64,
-    probe_every: usize,
-    /// Training episodes ended so far.
-    episodes: u64,
     scratch: Scratch,
 }
 
@@ -87,19 +78,13 @@ impl EpisodeCvar {
             critic: CriticNet::new(obs_dim + act_dim, &hidden, adam, rng)?,
             lagrange: Lagrange::new(cfg.lagrange)?,
             alpha: cfg.alpha.get(),
-            target: d - cfg.margin,
+            window: EpisodeWindow::new(cfg.alpha.get(), d - cfg.margin, cfg.window, cfg.probe_every)?,
             scale: cfg.observation_scale() as f32,
             gamma: cfg.cost_gamma as f32,
             signal: cfg.actor_signal,
             cost_column: obs_dim.saturating_sub(2),
             time_column: obs_dim.saturating_sub(1),
             obs_dim,
-            window: cfg.window,
-            costs: VecDeque::with_capacity(cfg.window),
-            nu: 0.0,
-            estimate: 0.0,
-            probe_every: cfg.probe_every,
-            episodes: 0,
             scratch: Scratch::default(),
         })
     }
@@ -111,13 +96,13 @@ impl EpisodeCvar {
 
     /// ν, the current empirical VaR_α of the recent episode costs, capped at d − m.
     pub fn nu(&self) -> f64 {
-        self.nu
+        self.window.nu()
     }
 
     /// R̂ = ν + mean((C_i − ν)⁺)/α over the recent episodes (what λ is driven by): their plug-in
     /// CVaR_α when their VaR_α is at most d − m, an upper bound of it otherwise.
     pub fn estimate(&self) -> f64 {
-        self.estimate
+        self.window.estimate()
     }
 
     /// The shaped step cost s = (C + c − ν)⁺ − (C − ν)⁺ for accumulated cost C and step cost c.
@@ -140,7 +125,7 @@ impl EpisodeCvar {
         let d = &mut self.scratch.d_train;
         d.resize(n, 0.0);
         let (mut loss, mut shaped_mean) = (0.0f64, 0.0f64);
-        let nu = self.nu as f32;
+        let nu = self.window.nu() as f32;
         for i in 0..n {
             let row = &batch.obs[i * self.obs_dim..(i + 1) * self.obs_dim];
             let next = &batch.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim];
@@ -197,81 +182,41 @@ impl EpisodeCvar {
     /// The per-update metrics of ν and λ (they move only at episode ends).
     pub(crate) fn multiplier_metrics(&self, metrics: &mut Metrics) {
         metrics.push("train/lambda", self.lagrange.value());
-        metrics.push("train/nu", self.nu);
-        metrics.push("train/episode_cvar", self.estimate);
-        metrics.push("train/cost_target", self.target);
+        metrics.push("train/nu", self.window.nu());
+        metrics.push("train/episode_cvar", self.window.estimate());
+        metrics.push("train/cost_target", self.window.target());
     }
 
-    /// A training episode ended with cost `cost`: the window takes it, ν becomes its empirical
-    /// VaR_α (capped at d − m), and λ steps on λ·((d − m) − R̂).
+    /// A training episode ended with cost `cost`: a probe enters the window, ν becomes its
+    /// empirical VaR_α (capped at d − m), and λ steps on λ·((d − m) − R̂).
     pub(crate) fn end_episode(&mut self, cost: f64) -> Result<()> {
-        if !(cost.is_finite() && cost >= 0.0) {
-            return Err(Error::InvalidArgument(format!("episode cost {cost} must be finite and ≥ 0")));
+        if self.window.end_episode(cost)? {
+            self.lagrange.update(self.window.estimate(), self.window.target())?;
         }
-        let probed = self.probing();
-        self.episodes += 1;
-        if !probed {
-            return Ok(());
-        }
-        if self.costs.len() == self.window {
-            self.costs.pop_front();
-        }
-        self.costs.push_back(cost);
-        self.refresh()?;
-        self.lagrange.update(self.estimate, self.target)
+        Ok(())
     }
 
     /// Whether the current training episode is a probe (acts deterministically; its cost enters
     /// the window). Without probes every episode counts.
     pub fn probing(&self) -> bool {
-        self.probe_every == 0 || self.episodes.is_multiple_of(self.probe_every as u64)
+        self.window.probing()
     }
 
     /// Whether the policy should act deterministically in the current training episode.
     pub(crate) fn deterministic_now(&self) -> bool {
-        self.probe_every > 0 && self.probing()
-    }
-
-    /// ν and R̂ from the window.
-    fn refresh(&mut self) -> Result<()> {
-        let costs: Vec<f64> = self.costs.iter().copied().collect();
-        if costs.is_empty() {
-            (self.nu, self.estimate) = (0.0, 0.0);
-            return Ok(());
-        }
-        // ν = VaR_α of the window, capped at the target d − m (see the module documentation).
-        let tail = crate::risk::tail(&costs, self.alpha)?;
-        self.nu = tail.var.clamp(0.0, self.target.max(0.0));
-        let excess = costs.iter().map(|c| (c - self.nu).max(0.0)).sum::<f64>() / costs.len() as f64;
-        self.estimate = self.nu + excess / self.alpha;
-        Ok(())
+        self.window.deterministic_now()
     }
 
     /// The state, for checkpoints.
     pub fn state(&self) -> EpisodeCvarState {
-        EpisodeCvarState {
-            lagrange: self.lagrange.state(),
-            costs: self.costs.iter().copied().collect(),
-            episodes: self.episodes,
-        }
+        let EpisodeWindowState { costs, episodes } = self.window.state();
+        EpisodeCvarState { lagrange: self.lagrange.state(), costs, episodes }
     }
 
     /// Restore [`EpisodeCvar::state`].
     pub(crate) fn set_state(&mut self, state: EpisodeCvarState) -> Result<()> {
-        if state.costs.len() > self.window {
-            return Err(Error::Checkpoint(format!(
-                "the episode window holds {} costs, more than its size {}",
-                state.costs.len(),
-                self.window
-            )));
-        }
-        if let Some(c) = state.costs.iter().find(|c| !(c.is_finite() && **c >= 0.0)) {
-            return Err(Error::Checkpoint(format!("episode cost {c} in the window is not finite and ≥ 0")));
-        }
-        self.lagrange.set_state(state.lagrange)?;
-        self.costs = state.costs.into();
-        self.episodes = state.episodes;
-        self.refresh()
+        self.window.set_state(EpisodeWindowState { costs: state.costs, episodes: state.episodes })?;
+        self.lagrange.set_state(state.lagrange)
     }
 }
 

@@ -69,6 +69,8 @@
 
 mod config;
 mod constraint;
+mod window;
 
 pub use config::{ActorSignal, EpisodeCvarConfig};
 pub use constraint::{EpisodeCvar, EpisodeCvarState};
+pub use window::{EpisodeWindow, EpisodeWindowState};

@@ -122,8 +122,17 @@ impl CostTerm {
     /// A training episode ended with cost `cost`.
     pub(crate) fn end_episode(&mut self, cost: f64) -> Result<()> {
         match self {
-            CostTerm::Critic(_) => Ok(()),
+            CostTerm::Critic(c) => c.end_episode(cost),
             CostTerm::Episode(e) => e.end_episode(cost),
+        }
+    }
+
+    /// Whether the policy acts deterministically in the current training episode (a probe of
+    /// an episode-driven multiplier).
+    pub(crate) fn deterministic_now(&self) -> bool {
+        match self {
+            CostTerm::Critic(c) => c.deterministic_now(),
+            CostTerm::Episode(e) => e.deterministic_now(),
         }
     }
 

@@ -5,7 +5,7 @@ use super::cost_term::CostTerm;
 use super::engine::Engine;
 use super::temperature::{Temperature, TemperatureState};
 use crate::agent::{ActionScale, Metrics, Policy};
-use crate::algos::cvar_sac::{EpisodeCvar, EpisodeCvarState};
+use crate::algos::cvar_sac::{EpisodeCvar, EpisodeCvarState, EpisodeWindowState};
 use crate::algos::wcsac::CostConstraint;
 use crate::buffer::Batch;
 use crate::envs::{BoxSpace, Rng};
@@ -69,6 +69,9 @@ pub struct SacState {
     /// The quantile safety critic's generator of fractions τ, with WCSAC-IQN's constraint.
     #[serde(default)]
     pub cost_critic_rng: Option<Rng>,
+    /// The probe episodes' window of an episode-driven WCSAC multiplier.
+    #[serde(default)]
+    pub episode_window: Option<EpisodeWindowState>,
 }
 
 impl Sac {
@@ -285,6 +288,10 @@ impl Sac {
                 _ => None,
             },
             cost_critic_rng: self.constraint.as_ref().and_then(CostTerm::critic_rng).cloned(),
+            episode_window: match &self.constraint {
+                Some(CostTerm::Critic(c)) => c.window_state(),
+                _ => None,
+            },
         }
     }
 
@@ -337,6 +344,7 @@ impl Sac {
             (Some(CostTerm::Critic(c)), Some(l), None) => {
                 c.lagrange.set_state(l)?;
                 c.set_critic_rng(state.cost_critic_rng)?;
+                c.set_window_state(state.episode_window)?;
                 if let Some(t) = state.cost_target {
                     c.target = t;
                 }
@@ -493,11 +501,10 @@ impl Learner for Sac {
         self.updates
     }
 
-    /// A policy sample in [−1, 1] (what the replay buffer stores); the mode in CVaR-SAC's probe
-    /// episodes.
+    /// A policy sample in [−1, 1] (what the replay buffer stores); the mode in probe episodes
+    /// (CVaR-SAC's, and those of an episode-driven multiplier), which act as evaluation does.
     fn explore(&mut self, obs: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
-        // CVaR-SAC's probe episodes act as evaluation does.
-        let deterministic = matches!(&self.constraint, Some(CostTerm::Episode(e)) if e.deterministic_now());
+        let deterministic = self.constraint.as_ref().is_some_and(CostTerm::deterministic_now);
         self.act_normalized(obs, deterministic, rng)
     }
 

@@ -67,6 +67,35 @@ pub struct ConstraintConfig {
     /// method of multipliers of Platt & Barr (1988), per the maintainer in AlgTUDelft/WCSAC#2.
     /// 0 disables it. Reference: 10.
     pub damping: f64,
+    /// `None` (the reference): λ steps every update on Γ̄ − d̄, the critic's own per-step
+    /// estimate. `Some`: λ steps once per deterministic probe episode on the
+    /// Rockafellar–Uryasev CVaR_α (the mean for `risk = Expectation`) of the last probes'
+    /// **episode** costs against d − margin, the quantity evaluations report (see
+    /// [`EpisodeMultiplier`]); the critic's damping term still acts on every update.
+    pub episode_multiplier: Option<EpisodeMultiplier>,
+}
+
+/// λ driven by the CVaR of whole probe episodes (the window of
+/// [`crate::algos::cvar_sac::EpisodeWindow`], as CVaR-SAC's): an outer loop on the constrained
+/// quantity itself, which removes the bias of the critic's per-step, discounted estimate.
+/// `Default`: a window of 50 probes, a probe every second episode, no margin.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeMultiplier {
+    /// Probe episodes whose costs give the estimate (at least ⌈1/α⌉).
+    pub window: usize,
+    /// Every this many training episodes, one is a probe: the policy acts deterministically, as
+    /// evaluation does, and only probes enter the window. 0: every episode counts.
+    pub probe_every: usize,
+    /// m ≥ 0: λ is driven against d − m (a margin for the estimation error of a finite
+    /// evaluation), and the result reported against d.
+    pub margin: f64,
+}
+
+impl Default for EpisodeMultiplier {
+    fn default() -> Self {
+        Self { window: 50, probe_every: 2, margin: 0.0 }
+    }
 }
 
 impl Default for ConstraintConfig {
@@ -82,6 +111,7 @@ impl Default for ConstraintConfig {
             variance_loss: VarianceLoss::Wasserstein,
             lagrange: LagrangeConfig::default(),
             damping: 10.0,
+            episode_multiplier: None,
         }
     }
 }
@@ -143,6 +173,22 @@ impl ConstraintConfig {
         }
         if !(self.damping.is_finite() && self.damping >= 0.0) {
             return Err(Error::InvalidConfig(format!("damping = {} must be finite and ≥ 0", self.damping)));
+        }
+        if let Some(e) = &self.episode_multiplier {
+            if !(e.margin.is_finite() && e.margin >= 0.0) {
+                return Err(Error::InvalidConfig(format!(
+                    "episode_multiplier.margin = {} must be finite and ≥ 0",
+                    e.margin
+                )));
+            }
+            let alpha = self.risk.level().get();
+            let min_window = (1.0 / alpha).ceil() as usize;
+            if e.window < min_window {
+                return Err(Error::InvalidConfig(format!(
+                    "episode_multiplier.window = {} must be at least ⌈1/α⌉ = {min_window} episodes",
+                    e.window
+                )));
+            }
         }
         if let SafetyCriticKind::Quantile(q) = &self.critic {
             q.validate()?;

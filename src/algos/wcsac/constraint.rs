@@ -13,6 +13,7 @@
 
 use super::{ConstraintConfig, SafetyCriticKind, per_step_cost_target};
 use crate::agent::Metrics;
+use crate::algos::cvar_sac::{EpisodeWindow, EpisodeWindowState};
 use crate::buffer::Batch;
 use crate::envs::Rng;
 use crate::lagrange::Lagrange;
@@ -51,6 +52,8 @@ pub struct CostConstraint {
     pub(crate) damping: f64,
     /// Γ̄ of the current update: mean Γ(s, a) at buffer actions, before the critic's step.
     risk_at_buffer: f64,
+    /// With an episode-driven multiplier: the window of probe episode costs λ follows.
+    episodes: Option<EpisodeWindow>,
 }
 
 impl CostConstraint {
@@ -105,6 +108,12 @@ impl CostConstraint {
             target: per_step_cost_target(cost_limit, cfg.cost_gamma, t),
             damping: cfg.damping,
             risk_at_buffer: 0.0,
+            episodes: match &cfg.episode_multiplier {
+                Some(e) => {
+                    Some(EpisodeWindow::new(cfg.risk.level().get(), cost_limit - e.margin, e.window, e.probe_every)?)
+                }
+                None => None,
+            },
         })
     }
 
@@ -281,10 +290,101 @@ impl CostConstraint {
 
     /// The multiplier's step on the loss λ·(d̄ − Γ̄), Γ̄ at buffer actions: λ rises while the
     /// constraint is violated.
+    /// The multiplier's per-update step on Γ̄ − d̄; with an episode-driven multiplier, none
+    /// (λ steps in [`Self::end_episode`]).
     pub(crate) fn multiplier_step(&mut self, metrics: &mut Metrics) -> Result<()> {
-        self.lagrange.update(self.risk_at_buffer, self.target)?;
+        match &self.episodes {
+            None => self.lagrange.update(self.risk_at_buffer, self.target)?,
+            Some(w) => {
+                metrics.push("train/nu", w.nu());
+                metrics.push("train/episode_cvar", w.estimate());
+            }
+        }
         metrics.push("train/lambda", self.lagrange.value());
         metrics.push("train/cost_target", self.target);
+        Ok(())
+    }
+
+    /// A training episode ended with cost `cost`: with an episode-driven multiplier, a probe
+    /// enters the window and λ steps on λ·((d − m) − R̂).
+    pub(crate) fn end_episode(&mut self, cost: f64) -> Result<()> {
+        if let Some(w) = &mut self.episodes
+            && w.end_episode(cost)?
+        {
+            self.lagrange.update(w.estimate(), w.target())?;
+        }
+        Ok(())
+    }
+
+    /// Whether the policy acts deterministically in the current training episode (a probe).
+    pub(crate) fn deterministic_now(&self) -> bool {
+        self.episodes.as_ref().is_some_and(EpisodeWindow::deterministic_now)
+    }
+
+    /// The episode window's state, with an episode-driven multiplier.
+    pub(crate) fn window_state(&self) -> Option<EpisodeWindowState> {
+        self.episodes.as_ref().map(EpisodeWindow::state)
+    }
+
+    /// Restore [`Self::window_state`]; a window for a per-update multiplier, or none for an
+    /// episode-driven one, is an error.
+    pub(crate) fn set_window_state(&mut self, state: Option<EpisodeWindowState>) -> Result<()> {
+        match (&mut self.episodes, state) {
+            (Some(w), Some(s)) => w.set_state(s),
+            (None, None) => Ok(()),
+            (Some(_), None) => {
+                Err(Error::Checkpoint("the configuration drives λ by episodes; the checkpoint has no window".into()))
+            }
+            (None, Some(_)) => Err(Error::Checkpoint(
+                "the checkpoint has an episode window; the configuration steps λ every update".into(),
+            )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algos::wcsac::EpisodeMultiplier;
+
+    fn constraint(episode_multiplier: Option<EpisodeMultiplier>) -> Result<CostConstraint> {
+        let cfg = ConstraintConfig { episode_multiplier, ..ConstraintConfig::wcsac_iqn(0.1, 10.0)? };
+        CostConstraint::new(&cfg, 3, 1, &[8], 1e-3, Some(50), &mut Rng::seed_from(0))
+    }
+
+    #[test]
+    fn an_episode_driven_multiplier_steps_on_probe_episodes_only() -> Result<()> {
+        let mut c = constraint(Some(EpisodeMultiplier { window: 10, probe_every: 2, margin: 0.0 }))?;
+        let before = c.lambda();
+        // No per-update step: Γ̄ − d̄ does not move λ.
+        c.risk_at_buffer = 1e3;
+        c.multiplier_step(&mut Metrics::default())?;
+        assert_eq!(c.lambda(), before);
+        // Probes (even episodes, deterministic) with a crash each: λ rises on each of them and
+        // holds on the exploring episodes in between, whatever their cost.
+        let mut lambdas = Vec::new();
+        for episode in 0..6 {
+            assert_eq!(c.deterministic_now(), episode % 2 == 0, "episode {episode}");
+            c.end_episode(if episode % 2 == 0 { 57.0 } else { 0.0 })?;
+            lambdas.push(c.lambda());
+        }
+        assert!(lambdas[0] > before && lambdas[2] > lambdas[1] && lambdas[4] > lambdas[3], "{lambdas:?}");
+        assert_eq!((lambdas[1], lambdas[3], lambdas[5]), (lambdas[0], lambdas[2], lambdas[4]), "{lambdas:?}");
+        // The window round-trips; a state of the other kind is refused.
+        let state = c.window_state();
+        assert_eq!(state.as_ref().map(|s| s.costs.len()), Some(3));
+        let mut d = constraint(Some(EpisodeMultiplier { window: 10, probe_every: 2, margin: 0.0 }))?;
+        d.set_window_state(state.clone())?;
+        assert_eq!(d.window_state(), state);
+        assert!(d.set_window_state(None).is_err());
+        let mut per_update = constraint(None)?;
+        assert!(!per_update.deterministic_now());
+        assert!(per_update.set_window_state(state).is_err());
+        // The reference's per-update multiplier moves on Γ̄ − d̄.
+        per_update.risk_at_buffer = 1e3;
+        let before = per_update.lambda();
+        per_update.multiplier_step(&mut Metrics::default())?;
+        assert!(per_update.lambda() > before);
         Ok(())
     }
 }

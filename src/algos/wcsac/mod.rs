@@ -16,5 +16,5 @@
 mod config;
 mod constraint;
 
-pub use config::{ConstraintConfig, SafetyCriticKind, per_step_cost_target};
+pub use config::{ConstraintConfig, EpisodeMultiplier, SafetyCriticKind, per_step_cost_target};
 pub use constraint::{CostConstraint, SafetyCritic};

@@ -17,12 +17,20 @@
 //! hidden = [128, 128]
 //! [env.drone.sac.constraint]
 //! cost_limit = 10.0
+//!
+//! [on_policy]               # algos::on_policy::OnPolicyConfig (PPO, TRPO, PPO-Lag, IPO, CRPO, …)
+//! steps_per_epoch = 2000
+//! [on_policy.ppo]           # algos::ppo::PpoConfig
+//! clip_ratio = 0.2
+//! [on_policy.lagrange]      # lagrange::LagrangeConfig (multiplier = "Pid" for PID-Lagrangian)
+//! lr = 0.05
 //! ```
 //!
 //! Unknown keys are errors that name the key (every struct is `deny_unknown_fields`), and the
 //! values are validated.
 
 use crate::algos::cpo::CpoConfig;
+use crate::algos::on_policy::OnPolicyConfig;
 use crate::algos::sac::SacConfig;
 use crate::env::{DroneConfig, EnvId, SauteConfig};
 use crate::train::TrainConfig;
@@ -46,6 +54,10 @@ pub struct RunConfig {
     /// the defaults.)
     #[serde(deserialize_with = "null_as_default")]
     pub cpo: CpoConfig,
+    /// PPO, TRPO and their constrained and Sauté variants (`ppo`, `trpo`, `ppo_lag`, `trpo_lag`,
+    /// `ppo_pid`, `trpo_pid`, `ipo`, `crpo`, `saute_ppo`, `saute_trpo`); `step` and `objective`
+    /// are set by the algorithm. Absent in run folders written before it existed: the defaults.
+    pub on_policy: OnPolicyConfig,
 }
 
 /// A value, or its `Default` for an explicit `null`.
@@ -105,6 +117,7 @@ impl RunConfig {
             toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| Error::InvalidConfig(e.to_string()))?;
         cfg.sac.validate()?;
         cfg.cpo.validate()?;
+        cfg.on_policy.validate()?;
         cfg.train.validate()?;
         if let Some(d) = &cfg.drone {
             d.validate()?;
@@ -182,5 +195,11 @@ cost_limit = 10.0
         assert!(err.to_string().contains("cost_limit = -1"), "{err}");
         let err = RunConfig::from_toml_str("[cpo]\ntarget_kll = 0.1", None).expect_err("cpo key");
         assert!(err.to_string().contains("target_kll"), "{err}");
+        let err = RunConfig::from_toml_str("[on_policy.ppo]\nclip = 0.1", None).expect_err("ppo key");
+        assert!(err.to_string().contains("clip"), "{err}");
+        let err = RunConfig::from_toml_str("[on_policy.ipo]\nkappa = -1.0", None).expect_err("ipo value");
+        assert!(err.to_string().contains("ipo.kappa = -1"), "{err}");
+        let ok = RunConfig::from_toml_str("[on_policy]\nsteps_per_epoch = 800\n[env.drone.on_policy.crpo]\ntolerance = 0.5", Some(EnvId::Drone));
+        assert_eq!(ok.map(|c| (c.on_policy.steps_per_epoch, c.on_policy.crpo.tolerance)).ok(), Some((800, 0.5)));
     }
 }

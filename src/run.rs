@@ -10,9 +10,20 @@
 //! | `saute_sac` | SAC on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
 //! | `cpo` | constrained policy optimisation | mean episode cost ≤ d (trust region) | Achiam et al. 2017, ICML |
 //! | `cvar_sac` | SAC + an episode-level Rockafellar–Uryasev constraint on the cost-augmented environment | CVaR_α of episode cost ≤ d | [`crate::algos::cvar_sac`]; Rockafellar & Uryasev 2000; ν/λ as CPPO (Ying et al. 2022) |
+//! | `ppo` | PPO (clipped surrogate) | none | Schulman et al. 2017, arXiv:1707.06347 |
+//! | `trpo` | TRPO (CPO's trust region without the constraint) | none | Schulman et al. 2015, ICML |
+//! | `ppo_lag` | PPO on (Â_R − λÂ_C)/(1 + λ), λ learned | mean episode cost ≤ d | Ray et al. 2019 (Safety Gym) |
+//! | `trpo_lag` | TRPO on the same penalised advantage | mean episode cost ≤ d | Ray et al. 2019 (Safety Gym) |
+//! | `ppo_pid` | PPO-Lagrangian with the PID multiplier | mean episode cost ≤ d | Stooke et al. 2020, ICML |
+//! | `trpo_pid` | TRPO-Lagrangian with the PID multiplier | mean episode cost ≤ d | Stooke et al. 2020, ICML |
+//! | `ipo` | PPO with the log barrier log(d − Ĵ_C)/t | mean episode cost ≤ d | Liu et al. 2020, AAAI |
+//! | `crpo` | TRPO stepping on the reward or on the violated cost | mean episode cost ≤ d + η | Xu et al. 2021, ICML |
+//! | `saute_ppo` | PPO on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
+//! | `saute_trpo` | TRPO on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
 
 use crate::algos::cpo::{Cpo, CpoConfig};
 use crate::algos::cvar_sac::{ActorSignal, EpisodeCvarConfig};
+use crate::algos::on_policy::{Objective, OnPolicy, OnPolicyConfig, PolicyStep};
 use crate::algos::sac::{Sac, SacConfig};
 use crate::algos::wcsac::{ConstraintConfig, SafetyCriticKind};
 use crate::config::RunConfig;
@@ -46,11 +57,31 @@ pub enum Algorithm {
     Cpo,
     /// CVaR-SAC: the CVaR of the episode cost itself, by Rockafellar–Uryasev.
     CvarSac,
+    /// PPO, unconstrained.
+    Ppo,
+    /// TRPO, unconstrained.
+    Trpo,
+    /// PPO-Lagrangian.
+    PpoLag,
+    /// TRPO-Lagrangian.
+    TrpoLag,
+    /// PPO-Lagrangian with the PID multiplier.
+    PpoPid,
+    /// TRPO-Lagrangian with the PID multiplier.
+    TrpoPid,
+    /// IPO: PPO with a log barrier.
+    Ipo,
+    /// CRPO: TRPO on the reward or the violated cost.
+    Crpo,
+    /// Sauté PPO: PPO on the budget-augmented environment.
+    SautePpo,
+    /// Sauté TRPO: TRPO on the budget-augmented environment.
+    SauteTrpo,
 }
 
 impl Algorithm {
     /// Every registered algorithm.
-    pub const ALL: [Algorithm; 7] = [
+    pub const ALL: [Algorithm; 17] = [
         Algorithm::Sac,
         Algorithm::SacLag,
         Algorithm::Wcsac,
@@ -58,6 +89,16 @@ impl Algorithm {
         Algorithm::SauteSac,
         Algorithm::Cpo,
         Algorithm::CvarSac,
+        Algorithm::Ppo,
+        Algorithm::Trpo,
+        Algorithm::PpoLag,
+        Algorithm::TrpoLag,
+        Algorithm::PpoPid,
+        Algorithm::TrpoPid,
+        Algorithm::Ipo,
+        Algorithm::Crpo,
+        Algorithm::SautePpo,
+        Algorithm::SauteTrpo,
     ];
 
     /// The identifier on the command line (`sac_lag`).
@@ -70,6 +111,16 @@ impl Algorithm {
             Algorithm::SauteSac => "saute_sac",
             Algorithm::Cpo => "cpo",
             Algorithm::CvarSac => "cvar_sac",
+            Algorithm::Ppo => "ppo",
+            Algorithm::Trpo => "trpo",
+            Algorithm::PpoLag => "ppo_lag",
+            Algorithm::TrpoLag => "trpo_lag",
+            Algorithm::PpoPid => "ppo_pid",
+            Algorithm::TrpoPid => "trpo_pid",
+            Algorithm::Ipo => "ipo",
+            Algorithm::Crpo => "crpo",
+            Algorithm::SautePpo => "saute_ppo",
+            Algorithm::SauteTrpo => "saute_trpo",
         }
     }
 
@@ -83,17 +134,27 @@ impl Algorithm {
             Algorithm::SauteSac => "Sauté SAC",
             Algorithm::Cpo => "CPO",
             Algorithm::CvarSac => "CVaR-SAC",
+            Algorithm::Ppo => "PPO",
+            Algorithm::Trpo => "TRPO",
+            Algorithm::PpoLag => "PPO-Lagrangian",
+            Algorithm::TrpoLag => "TRPO-Lagrangian",
+            Algorithm::PpoPid => "PPO-PID-Lagrangian",
+            Algorithm::TrpoPid => "TRPO-PID-Lagrangian",
+            Algorithm::Ipo => "IPO",
+            Algorithm::Crpo => "CRPO",
+            Algorithm::SautePpo => "Sauté PPO",
+            Algorithm::SauteTrpo => "Sauté TRPO",
         }
     }
 
     /// The constraint in the comparison table's notation, with limit `limit`
     /// (`E[C] ≤ 10`, `CVaR_0.1[C] ≤ 10`).
     pub fn constraint_with_limit(self, alpha: RiskLevel, limit: f64) -> String {
-        match self {
-            Algorithm::Sac => "none".into(),
-            Algorithm::SacLag | Algorithm::Cpo => format!("E[C] ≤ {limit}"),
-            Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac => format!("CVaR_{alpha}[C] ≤ {limit}"),
-            Algorithm::SauteSac => format!("budget C ≤ {limit} in the state"),
+        match self.constrained_measure(alpha) {
+            Some(crate::risk::RiskMeasure::Expectation) => format!("E[C] ≤ {limit}"),
+            Some(crate::risk::RiskMeasure::Cvar { alpha }) => format!("CVaR_{alpha}[C] ≤ {limit}"),
+            None if self.is_saute() => format!("budget C ≤ {limit} in the state"),
+            None => "none".into(),
         }
     }
 }
@@ -106,12 +167,46 @@ impl Algorithm {
     /// certifies.
     pub fn constrained_measure(self, alpha: RiskLevel) -> Option<crate::risk::RiskMeasure> {
         match self {
-            Algorithm::Sac | Algorithm::SauteSac => None,
-            Algorithm::SacLag | Algorithm::Cpo => Some(crate::risk::RiskMeasure::Expectation),
+            Algorithm::Sac
+            | Algorithm::SauteSac
+            | Algorithm::Ppo
+            | Algorithm::Trpo
+            | Algorithm::SautePpo
+            | Algorithm::SauteTrpo => None,
+            Algorithm::SacLag
+            | Algorithm::Cpo
+            | Algorithm::PpoLag
+            | Algorithm::TrpoLag
+            | Algorithm::PpoPid
+            | Algorithm::TrpoPid
+            | Algorithm::Ipo
+            | Algorithm::Crpo => Some(crate::risk::RiskMeasure::Expectation),
             Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac => {
                 Some(crate::risk::RiskMeasure::Cvar { alpha })
             }
         }
+    }
+
+    /// Whether the learner trains on the Sauté-augmented environment.
+    pub fn is_saute(self) -> bool {
+        matches!(self, Algorithm::SauteSac | Algorithm::SautePpo | Algorithm::SauteTrpo)
+    }
+
+    /// The policy step and objective of an on-policy algorithm of the PPO/TRPO family
+    /// ([`crate::algos::on_policy`]), with whether its multiplier is the PID controller; `None`
+    /// for the SAC family and CPO.
+    pub fn on_policy_method(self) -> Option<(PolicyStep, Objective, bool)> {
+        Some(match self {
+            Algorithm::Ppo | Algorithm::SautePpo => (PolicyStep::Ppo, Objective::Reward, false),
+            Algorithm::Trpo | Algorithm::SauteTrpo => (PolicyStep::Trpo, Objective::Reward, false),
+            Algorithm::PpoLag => (PolicyStep::Ppo, Objective::Lagrangian, false),
+            Algorithm::TrpoLag => (PolicyStep::Trpo, Objective::Lagrangian, false),
+            Algorithm::PpoPid => (PolicyStep::Ppo, Objective::Lagrangian, true),
+            Algorithm::TrpoPid => (PolicyStep::Trpo, Objective::Lagrangian, true),
+            Algorithm::Ipo => (PolicyStep::Ppo, Objective::Ipo, false),
+            Algorithm::Crpo => (PolicyStep::Trpo, Objective::Crpo, false),
+            _ => return None,
+        })
     }
 }
 
@@ -132,6 +227,12 @@ impl FromStr for Algorithm {
             "saute" | "sautesac" => "saute_sac",
             "cvarsac" | "cvar" => "cvar_sac",
             "wcsac_iqn" | "wcsaciqn" | "wcsac_q" => "wcsac_quantile",
+            "ppolag" | "ppo_lagrangian" => "ppo_lag",
+            "trpolag" | "trpo_lagrangian" => "trpo_lag",
+            "ppo_pid_lag" | "cppo_pid" | "ppopid" => "ppo_pid",
+            "trpo_pid_lag" | "trpopid" => "trpo_pid",
+            "sauteppo" => "saute_ppo",
+            "sautetrpo" => "saute_trpo",
             other => other,
         };
         Algorithm::ALL.into_iter().find(|a| a.id() == alias).ok_or_else(|| {
@@ -173,6 +274,7 @@ impl RunSpec {
     pub fn cost_limit(&self) -> Result<f64> {
         let configured = match self.algorithm {
             Algorithm::Cpo => self.config.cpo.cost_limit,
+            a if a.on_policy_method().is_some() => self.config.on_policy.cost_limit,
             Algorithm::CvarSac => self.config.sac.episode_constraint.as_ref().and_then(|c| c.cost_limit),
             _ => self.config.sac.constraint.as_ref().and_then(|c| c.cost_limit),
         };
@@ -207,8 +309,8 @@ impl RunSpec {
             Algorithm::Sac | Algorithm::SauteSac => None,
             Algorithm::SacLag => Some(crate::risk::RiskMeasure::Expectation),
             Algorithm::Wcsac | Algorithm::WcsacQuantile => Some(crate::risk::RiskMeasure::Cvar { alpha: self.risk_level }),
-            Algorithm::Cpo => {
-                return Err(Error::InvalidArgument("CPO is not a SAC variant: use cpo_config".into()));
+            other => {
+                return Err(Error::InvalidArgument(format!("{} is not a SAC variant", other.label())));
             }
         };
         // WCSAC-quantile keeps a configured quantile critic's settings, and takes the defaults
@@ -239,6 +341,24 @@ impl RunSpec {
         Ok(cfg)
     }
 
+    /// The configuration of an algorithm of the PPO/TRPO family: the `[on_policy]` section
+    /// (defaults otherwise) with the algorithm's step and objective (and the PID multiplier for
+    /// `ppo_pid`, `trpo_pid`) and, for the constrained objectives, the limit in force.
+    pub fn on_policy_config(&self) -> Result<OnPolicyConfig> {
+        let (step, objective, pid) = self.algorithm.on_policy_method().ok_or_else(|| {
+            Error::InvalidArgument(format!("{} is not of the PPO/TRPO family", self.algorithm.label()))
+        })?;
+        let mut cfg = OnPolicyConfig { step, objective, ..self.config.on_policy.clone() };
+        if pid {
+            cfg.lagrange.multiplier = crate::lagrange::Multiplier::Pid;
+        }
+        if objective != Objective::Reward {
+            cfg.cost_limit = Some(self.cost_limit()?);
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// The Sauté configuration of a Sauté run: the configured one, else the environment's preset
     /// with the budget set to the cost limit in force.
     pub fn saute_config(&self) -> Result<SauteConfig> {
@@ -255,7 +375,9 @@ impl RunSpec {
     pub fn make_env(&self) -> Result<Box<dyn SafeEnv>> {
         let drone = self.config.drone.as_ref();
         match self.algorithm {
-            Algorithm::SauteSac => self.env.make_saute(drone, &self.saute_config()?),
+            Algorithm::SauteSac | Algorithm::SautePpo | Algorithm::SauteTrpo => {
+                self.env.make_saute(drone, &self.saute_config()?)
+            }
             Algorithm::CvarSac => {
                 let episode = self.sac_config()?.episode_constraint.unwrap_or_default();
                 if episode.actor_signal != ActorSignal::Shaped {
@@ -283,6 +405,16 @@ impl RunSpec {
                 Box::new(Sac::new(self.sac_config()?, obs, act, env.max_episode_steps(), self.seed)?)
             }
             Algorithm::Cpo => Box::new(Cpo::new(self.cpo_config()?, obs, act, self.seed)?),
+            Algorithm::Ppo
+            | Algorithm::Trpo
+            | Algorithm::PpoLag
+            | Algorithm::TrpoLag
+            | Algorithm::PpoPid
+            | Algorithm::TrpoPid
+            | Algorithm::Ipo
+            | Algorithm::Crpo
+            | Algorithm::SautePpo
+            | Algorithm::SauteTrpo => Box::new(OnPolicy::new(self.on_policy_config()?, obs, act, self.seed)?),
         })
     }
 
@@ -372,7 +504,8 @@ mod tests {
             assert_eq!(a.id().parse::<Algorithm>()?, a);
         }
         assert_eq!("SAC-Lag".parse::<Algorithm>()?, Algorithm::SacLag);
-        assert!("ppo".parse::<Algorithm>().expect_err("unknown").to_string().contains("known: sac"));
+        assert!("ppo_lagg".parse::<Algorithm>().expect_err("unknown").to_string().contains("known: sac"));
+        assert_eq!("PPO-Lagrangian".parse::<Algorithm>()?, Algorithm::PpoLag);
         let mut spec = RunSpec::new(Algorithm::Wcsac, EnvId::Drone, 1);
         spec.risk_level = RiskLevel::new(0.05)?;
         let c = spec.sac_config()?.constraint.expect("constraint");
@@ -388,6 +521,39 @@ mod tests {
         assert_eq!(spec.name(), "drone__saute_sac__1");
         let err = RunSpec::new(Algorithm::SacLag, EnvId::Pendulum, 0).sac_config().expect_err("no cost");
         assert!(err.to_string().contains("pendulum has no cost"), "{err}");
+        Ok(())
+    }
+
+    #[test]
+    fn the_on_policy_family_configures_its_step_objective_and_limit() -> Result<()> {
+        let mut spec = RunSpec::new(Algorithm::PpoPid, EnvId::SafePendulum, 3);
+        spec.config.on_policy.hidden = vec![8];
+        let c = spec.on_policy_config()?;
+        assert_eq!((c.step, c.objective, c.lagrange.multiplier), (PolicyStep::Ppo, Objective::Lagrangian, crate::lagrange::Multiplier::Pid));
+        assert_eq!(c.cost_limit, spec.env.default_cost_limit());
+        spec.config.on_policy.cost_limit = Some(12.0);
+        spec.algorithm = Algorithm::Crpo;
+        let c = spec.on_policy_config()?;
+        assert_eq!((c.step, c.objective, c.cost_limit), (PolicyStep::Trpo, Objective::Crpo, Some(12.0)));
+        spec.cost_limit = Some(7.0);
+        assert_eq!(spec.on_policy_config()?.cost_limit, Some(7.0), "the explicit limit wins");
+        // Unconstrained PPO needs no limit, even on an environment without cost.
+        let plain = RunSpec::new(Algorithm::Ppo, EnvId::Pendulum, 0);
+        assert_eq!(plain.on_policy_config()?.cost_limit, None);
+        // Every registered name builds a learner of its kind on the safe pendulum.
+        for a in Algorithm::ALL.into_iter().filter(|a| a.on_policy_method().is_some()) {
+            let mut s = RunSpec::new(a, EnvId::SafePendulum, 0);
+            s.config.on_policy.hidden = vec![4];
+            let env = s.make_env()?;
+            let learner = s.learner(env.as_ref())?;
+            assert_eq!(learner.kind(), match a {
+                Algorithm::PpoPid | Algorithm::SautePpo => if a == Algorithm::PpoPid { "ppo_lag" } else { "ppo" },
+                Algorithm::TrpoPid | Algorithm::SauteTrpo => if a == Algorithm::TrpoPid { "trpo_lag" } else { "trpo" },
+                other => other.id(),
+            });
+            assert_eq!(env.observation_space().dim(), if a.is_saute() { 4 } else { 3 }, "{a}");
+        }
+        assert!(RunSpec::new(Algorithm::Ppo, EnvId::SafePendulum, 0).sac_config().is_err());
         Ok(())
     }
 }

@@ -159,7 +159,7 @@ fn a_resumed_run_continues_exactly_as_the_uninterrupted_one() {
     let (env, eval_env, cpo, train) = small_setup(3);
     let mut a = Trainer::new(env, eval_env, Box::new(cpo), train, Some(&dir_a)).expect("trainer");
     let summary_a = a.run().expect("run a");
-    let policy_a = a.learner().policy.flat_params();
+    let policy_a = a.learner().ac.policy.flat_params();
 
     // Interrupted after two epochs (checkpointed at step 200), then resumed in fresh environments.
     let dir_b = tmp_dir("resume-b");
@@ -177,9 +177,9 @@ fn a_resumed_run_continues_exactly_as_the_uninterrupted_one() {
 
     assert_eq!(seeded_rows(&summary_a.rows), seeded_rows(&summary_b.rows));
     assert_eq!(summary_a.rows.len(), 4, "one row per epoch");
-    assert_eq!(b.learner().policy.flat_params(), policy_a);
-    assert_eq!(b.learner().value.params(), a.learner().value.params());
-    assert_eq!(b.learner().cost_value.params(), a.learner().cost_value.params());
+    assert_eq!(b.learner().ac.policy.flat_params(), policy_a);
+    assert_eq!(b.learner().ac.value.params(), a.learner().ac.value.params());
+    assert_eq!(b.learner().ac.cost_value.params(), a.learner().ac.cost_value.params());
     assert_eq!(summary_a.final_eval, summary_b.final_eval);
     assert_eq!(b.learner().updates(), 4);
 
@@ -198,7 +198,7 @@ fn a_resumed_run_continues_exactly_as_the_uninterrupted_one() {
     let env = TimeLimit::new(SafePendulum::new(), 50).expect("time limit");
     let (_, _, fresh, _) = small_setup(3);
     let loaded = load_learner(&dir_a, &env, Box::new(fresh)).expect("load");
-    assert_eq!(loaded.policy.flat_params(), policy_a);
+    assert_eq!(loaded.ac.policy.flat_params(), policy_a);
     // A CPO checkpoint is not loadable as SAC's (an error naming the checkpoint file).
     let sac = Sac::new(SacConfig::default(), env.observation_space(), env.action_space(), None, 0).expect("sac");
     let err = load_learner(&dir_a, &env, Box::new(sac)).expect_err("a cpo checkpoint is not a sac one");
@@ -214,7 +214,7 @@ fn runs_are_functions_of_their_seeds() {
         train.checkpoint_every = None;
         let mut t = Trainer::new(env, eval_env, Box::new(cpo), train, None).expect("trainer");
         let s = t.run().expect("run");
-        (seeded_rows(&s.rows), t.learner().policy.flat_params())
+        (seeded_rows(&s.rows), t.learner().ac.policy.flat_params())
     };
     let (rows, params) = run(5);
     assert_eq!(run(5), (rows.clone(), params.clone()), "same seed, same run");

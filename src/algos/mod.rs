@@ -10,6 +10,12 @@
 //! | CVaR-SAC | [`sac`] + [`cvar_sac::EpisodeCvarConfig`] on `envs::EpisodeCost<E>` | CVaR of the episode cost (Rockafellar–Uryasev) |
 
 pub mod cpo;
+pub mod crpo;
+pub mod ipo;
+pub mod lagrangian;
+pub mod on_policy;
+pub mod ppo;
+pub mod trpo;
 pub mod cvar_sac;
 pub mod sac;
 pub mod wcsac;

@@ -35,9 +35,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The ε of the reference implementation (`safe_rl/pg/utils.py`: `EPS = 1e-8`), added to
-/// denominators.
-pub const EPS: f64 = 1e-8;
+pub use crate::algos::on_policy::{EPS, LineSearchPoint};
 
 /// Which geometry the linearised CPO problem has, numbered as in the reference implementation
 /// (`OptimCase` in safety-starter-agents).
@@ -188,17 +186,6 @@ pub fn step_direction(sol: &DualSolution, v: &[f64], w: &[f64]) -> Vec<f64> {
         let k = 1.0 / (sol.lambda + EPS);
         v.iter().enumerate().map(|(i, vi)| k * (vi + sol.nu * w_at(i))).collect()
     }
-}
-
-/// One candidate of the backtracking line search, evaluated on the epoch's samples.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LineSearchPoint {
-    /// Mean KL(π_new ‖ π_old) over the epoch's states.
-    pub kl: f64,
-    /// The policy loss −mean(ratio·Â) at the candidate.
-    pub loss: f64,
-    /// The surrogate cost mean(ratio·Â_c) at the candidate.
-    pub surrogate_cost: f64,
 }
 
 /// Whether the line search accepts a candidate (agents.py l. 339–341): KL ≤ target_kl, the loss

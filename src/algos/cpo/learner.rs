@@ -1,22 +1,18 @@
 //! The CPO learner: the policy, the two value networks and the constrained trust-region update.
 
 use super::CpoConfig;
-use super::case::{
-    DualInputs, EPS, LineSearchPoint, is_zero_cost_gradient, line_search_accepts, solve_dual, step_direction,
-};
-use super::fisher::{FisherVectorProduct, conjugate_gradient};
-use super::policy::{GaussianPolicy, glorot_uniform};
-use super::value;
+use super::case::{DualInputs, EPS, is_zero_cost_gradient, line_search_accepts, solve_dual, step_direction};
 use crate::agent::{Metrics, Policy};
+use crate::algos::on_policy::fisher::{FisherVectorProduct, conjugate_gradient};
+use crate::algos::on_policy::ActorCritic;
 use crate::buffer::rollout::{GaeParams, Rollout};
 use crate::envs::{BoxSpace, Rng};
 use crate::learner::{Experience, Learner, OnPolicySchedule, Regime};
-use crate::nn::{Activation, Adam, AdamConfig, AdamState, Mlp, MlpSpec, Tape};
 use crate::{Error, Result};
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
-use std::f64::consts::PI;
+
 
 /// Constrained Policy Optimization (Achiam et al. 2017, "Constrained Policy Optimization",
 /// ICML), as implemented by openai/safety-starter-agents (commit 4151a28, `CPOAgent`).
@@ -39,21 +35,12 @@ use std::f64::consts::PI;
 #[derive(Debug)]
 pub struct Cpo {
     config: CpoConfig,
-    action_space: BoxSpace,
-    /// The policy π_θ.
-    pub policy: GaussianPolicy,
-    /// The reward value network V(s).
-    pub value: Mlp,
-    /// The cost value network V_c(s).
-    pub cost_value: Mlp,
-    value_adam: Adam,
-    cost_value_adam: Adam,
+    /// The policy π_θ and the value networks V(s), V_c(s).
+    pub ac: ActorCritic,
     margin: f64,
     /// d, resolved from the configuration.
     cost_limit: f64,
     updates: u64,
-    tape: Tape,
-    value_tape: Tape,
 }
 
 /// Everything of a [`Cpo`] that is not a tensor, for a checkpoint's sidecar (weights and Adam
@@ -72,13 +59,6 @@ pub struct CpoState {
     pub adam_steps: Vec<(String, u64)>,
 }
 
-/// The old policy's quantities on the epoch's states, fixed during one update.
-struct OldPolicy {
-    mean: Vec<f32>,
-    log_std: Vec<f32>,
-    log_prob: Vec<f64>,
-}
-
 impl Cpo {
     /// A learner for observations in `obs_space` and actions in `act_space` (finite bounds, which
     /// actions are clipped to). Initial weights derive from `seed`: Glorot-uniform weights and
@@ -88,41 +68,10 @@ impl Cpo {
         let cost_limit = config
             .cost_limit
             .ok_or_else(|| Error::InvalidConfig("cpo cost_limit is not set: give the episode-cost limit d".into()))?;
-        let (obs_dim, act_dim) = (obs_space.dim(), act_space.dim());
-        if obs_dim == 0 || act_dim == 0 {
-            return Err(Error::InvalidConfig(format!("obs_dim {obs_dim} and act_dim {act_dim} must be ≥ 1")));
-        }
-        if let Some(i) = (0..act_dim).find(|&i| !(act_space.low[i].is_finite() && act_space.high[i].is_finite())) {
-            return Err(Error::InvalidConfig(format!(
-                "action dimension {i} has bounds [{}, {}]; CPO clips actions to finite bounds",
-                act_space.low[i], act_space.high[i]
-            )));
-        }
         let mut rng = Rng::seed_from(seed);
-        let policy = GaussianPolicy::new(obs_dim, act_dim, &config.hidden, config.log_std_init, &mut rng)?;
-        let value_net = |rng: &mut Rng| -> Result<Mlp> {
-            let mut net = Mlp::new(MlpSpec::new(obs_dim, &config.hidden, 1, Activation::Tanh)?, rng);
-            glorot_uniform(&mut net, rng);
-            Ok(net)
-        };
-        let value = value_net(&mut rng)?;
-        let cost_value = value_net(&mut rng)?;
-        // The reference's MpiAdamOptimizer is TensorFlow's Adam (β₁ 0.9, β₂ 0.999, ε 1e-8).
-        let adam = AdamConfig::with_lr(config.vf_lr);
-        Ok(Self {
-            value_adam: Adam::new(adam, value.num_params()),
-            cost_value_adam: Adam::new(adam, cost_value.num_params()),
-            margin: config.margin,
-            cost_limit,
-            config,
-            action_space: act_space.clone(),
-            policy,
-            value,
-            cost_value,
-            updates: 0,
-            tape: Tape::default(),
-            value_tape: Tape::default(),
-        })
+        let ac =
+            ActorCritic::new(&config.hidden, config.log_std_init, config.vf_lr, obs_space, act_space, &mut rng, "CPO")?;
+        Ok(Self { margin: config.margin, cost_limit, config, ac, updates: 0 })
     }
 
     /// The configuration.
@@ -142,43 +91,17 @@ impl Cpo {
 
     /// Observation width.
     pub fn obs_dim(&self) -> usize {
-        self.policy.obs_dim()
+        self.ac.obs_dim()
     }
 
     /// Action width.
     pub fn act_dim(&self) -> usize {
-        self.policy.act_dim()
+        self.ac.act_dim()
     }
 
     /// The action box actions are clipped to.
     pub fn action_space(&self) -> &BoxSpace {
-        &self.action_space
-    }
-
-    fn check_obs(&self, obs: &[f32]) -> Result<()> {
-        if obs.len() != self.obs_dim() {
-            return Err(Error::Shape(format!(
-                "observation has {} values, the policy expects {}",
-                obs.len(),
-                self.obs_dim()
-            )));
-        }
-        if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
-            return Err(Error::InvalidArgument(format!("observation[{i}] is {}", obs[i])));
-        }
-        Ok(())
-    }
-
-    /// `obs` as `batch` finite rows of the observation width.
-    fn check_obs_rows(&self, obs: &[f32], batch: usize) -> Result<()> {
-        if obs.len() != batch * self.obs_dim() {
-            return Err(Error::Shape(format!(
-                "{} observation values do not make {batch} rows of {}",
-                obs.len(),
-                self.obs_dim()
-            )));
-        }
-        Ok(())
+        self.ac.action_space()
     }
 
     /// A sample a ~ π(·|obs), *not* clipped (this is what the rollout stores; clip it with
@@ -187,17 +110,12 @@ impl Cpo {
     /// # Shapes
     /// `obs`: `[obs_dim]`; result: `[act_dim]`.
     pub fn sample_action(&mut self, obs: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
-        self.check_obs(obs)?;
-        let mean = self.policy.mean_action(obs, 1, &mut self.tape).to_vec();
-        let mut a = Vec::with_capacity(mean.len());
-        self.policy.sample_into(&mean, rng, &mut a);
-        Ok(a)
+        self.ac.sample_action(obs, rng)
     }
 
     /// `action` clipped to the action box.
     pub fn clip(&self, action: &[f32]) -> Vec<f32> {
-        let s = &self.action_space;
-        action.iter().zip(&s.low).zip(&s.high).map(|((a, l), h)| a.clamp(*l, *h)).collect()
+        self.ac.clip(action)
     }
 
     /// V(s) and V_c(s) of `batch` observations, into `values` and `cost_values`.
@@ -205,23 +123,16 @@ impl Cpo {
     /// # Shapes
     /// `obs`: `[batch, obs_dim]`; `values`, `cost_values`: `[batch]`.
     pub fn values(&mut self, obs: &[f32], batch: usize, values: &mut Vec<f32>, cost_values: &mut Vec<f32>) {
-        values.clear();
-        values.extend_from_slice(self.value.forward(obs, batch, &mut self.value_tape));
-        cost_values.clear();
-        cost_values.extend_from_slice(self.cost_value.forward(obs, batch, &mut self.value_tape));
+        self.ac.values(obs, batch, values, cost_values);
     }
 
     /// Whether every parameter of every network is finite.
     pub fn is_finite(&self) -> bool {
-        self.policy.is_finite() && self.value.is_finite() && self.cost_value.is_finite()
+        self.ac.is_finite()
     }
 
-    /// One CPO update on an epoch of experience; see the type's documentation. `mean_ep_cost`
-    /// and `mean_ep_len` are the mean cost and length of the episodes that ended in the epoch.
-    /// Returns the metrics `train/*`; a non-finite gradient, step or loss is an error naming it,
-    /// with the policy left at its parameters before the update.
     pub fn update(&mut self, rollout: &Rollout, mean_ep_cost: f64, mean_ep_len: f64) -> Result<Metrics> {
-        self.check_rollout(rollout)?;
+        self.ac.check_rollout(rollout)?;
         if !(mean_ep_cost.is_finite() && mean_ep_len.is_finite() && mean_ep_len > 0.0) {
             return Err(Error::InvalidArgument(format!(
                 "mean episode cost {mean_ep_cost} and length {mean_ep_len} must be finite (length > 0)"
@@ -238,16 +149,14 @@ impl Cpo {
         let c = (gap + self.margin) / (mean_ep_len + EPS);
 
         // 2. The old policy on the epoch's states; the loss and surrogate cost at θ_old.
-        let theta_old = self.policy.flat_params();
-        let mean = self.policy.mean.forward(&rollout.obs, n, &mut self.tape).to_vec();
-        let mut log_prob = vec![0.0; n];
-        self.policy.log_prob(&mean, &rollout.act, &mut log_prob);
-        let old = OldPolicy { mean, log_std: self.policy.log_std.clone(), log_prob };
-        let before = self.evaluate(rollout, &old);
+        let theta_old = self.ac.policy.flat_params();
+        let old = self.ac.old_policy(rollout);
+        let entropy = self.ac.entropy();
+        let before = self.ac.evaluate(rollout, &old, &rollout.advantage);
 
         // 3. g = ∇(−mean(ratio·Â)) and b = ∇mean(ratio·Â_c) at θ_old.
-        let g = self.surrogate_gradient(rollout, &old, &rollout.advantage, -1.0);
-        let b = self.surrogate_gradient(rollout, &old, &rollout.cost_advantage, 1.0);
+        let g = self.ac.surrogate_gradient(rollout, &old, &rollout.advantage, -1.0);
+        let b = self.ac.surrogate_gradient(rollout, &old, &rollout.cost_advantage, 1.0);
         if let Some(i) = g.iter().chain(&b).position(|v| !v.is_finite()) {
             return Err(Error::NonFinite { step: None, what: format!("CPO policy/cost gradient component {i}") });
         }
@@ -255,7 +164,7 @@ impl Cpo {
         // 4. Conjugate gradient against the damped Fisher matrix; q, r, s (agents.py l. 264–280).
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let (v, w, q, r, s) = {
-            let mut fvp = FisherVectorProduct::new(&self.policy, &rollout.obs, n, cfg.damping);
+            let mut fvp = FisherVectorProduct::new(&self.ac.policy, &rollout.obs, n, cfg.damping);
             let v = conjugate_gradient(|x, out| fvp.apply(x, out), &g, cfg.cg_iters);
             let mut hv = vec![0.0; v.len()];
             fvp.apply(&v, &mut hv);
@@ -290,8 +199,8 @@ impl Cpo {
             for ((t, o), xi) in theta.iter_mut().zip(&theta_old).zip(&x) {
                 *t = (f64::from(*o) - step * xi) as f32;
             }
-            self.policy.set_flat_params(&theta)?;
-            let point = self.evaluate(rollout, &old);
+            self.ac.policy.set_flat_params(&theta)?;
+            let point = self.ac.evaluate(rollout, &old, &rollout.advantage);
             if line_search_accepts(&point, before.loss, before.surrogate_cost, c, sol.case, cfg.target_kl) {
                 accepted = Some(j);
                 after = point;
@@ -299,22 +208,18 @@ impl Cpo {
             }
         }
         if accepted.is_none() {
-            self.policy.set_flat_params(&theta_old)?;
+            self.ac.policy.set_flat_params(&theta_old)?;
         }
-        if !self.policy.is_finite() {
-            self.policy.set_flat_params(&theta_old)?;
+        if !self.ac.policy.is_finite() {
+            self.ac.policy.set_flat_params(&theta_old)?;
             return Err(Error::NonFinite { step: None, what: "a policy parameter after the CPO step".into() });
         }
 
         // 7. The value networks: vf_iters full-batch Adam steps each on mean((R − V)²).
-        let value_loss = value::fit(&mut self.value, &mut self.value_adam, &rollout.obs, &rollout.ret, cfg.vf_iters)?;
-        let cost_value_loss =
-            value::fit(&mut self.cost_value, &mut self.cost_value_adam, &rollout.obs, &rollout.cost_ret, cfg.vf_iters)?;
+        let (value_loss, cost_value_loss) = self.ac.fit_values(rollout, cfg.vf_iters, None)?;
         self.updates += 1;
 
         // 8. Metrics (the reference's Optim_*, LossPi, SurrCost, KL, BacktrackIters, …).
-        let entropy: f64 =
-            old.log_std.iter().map(|ls| f64::from(*ls) + 0.5 * (2.0 * PI * std::f64::consts::E).ln()).sum();
         let mut m = Metrics::default();
         m.push("train/cpo_case", f64::from(sol.case.index()));
         m.push("train/lambda", sol.lambda);
@@ -334,7 +239,7 @@ impl Cpo {
         m.push("train/backtrack_iters", accepted.map_or(cfg.backtrack_iters as f64, |j| j as f64));
         m.push("train/line_search_accepted", if accepted.is_some() { 1.0 } else { 0.0 });
         m.push("train/entropy", entropy);
-        m.push("train/log_std", self.policy.log_std.iter().map(|v| f64::from(*v)).sum::<f64>() / self.act_dim() as f64);
+        m.push("train/log_std", self.ac.mean_log_std());
         m.push("train/value_loss", value_loss);
         m.push("train/cost_value_loss", cost_value_loss);
         if let Some((k, v)) = m.first_non_finite() {
@@ -343,108 +248,11 @@ impl Cpo {
         Ok(m)
     }
 
-    fn check_rollout(&self, r: &Rollout) -> Result<()> {
-        if r.size == 0 || r.obs_dim != self.obs_dim() || r.act_dim != self.act_dim() {
-            return Err(Error::Shape(format!(
-                "rollout of {} steps with obs/act dims ({}, {}); the learner has ({}, {})",
-                r.size,
-                r.obs_dim,
-                r.act_dim,
-                self.obs_dim(),
-                self.act_dim()
-            )));
-        }
-        let expect = [
-            ("obs", r.obs.len(), r.size * r.obs_dim),
-            ("act", r.act.len(), r.size * r.act_dim),
-            ("advantage", r.advantage.len(), r.size),
-            ("cost_advantage", r.cost_advantage.len(), r.size),
-            ("ret", r.ret.len(), r.size),
-            ("cost_ret", r.cost_ret.len(), r.size),
-        ];
-        for (name, got, want) in expect {
-            if got != want {
-                return Err(Error::Shape(format!("rollout column {name} has {got} values, expected {want}")));
-            }
-        }
-        Ok(())
-    }
-
-    /// The loss −mean(ratio·Â), the surrogate cost mean(ratio·Â_c) and the mean
-    /// KL(π_θ ‖ π_θold) of the current parameters, with ratio = exp(log π_θ − log π_θold) (the
-    /// reference's `pi_loss`, `surr_cost` and `d_kl = gaussian_kl(mu, log_std, old_mu, old_log_std)`,
-    /// `network.py` l. 47–52, ε included).
-    fn evaluate(&mut self, r: &Rollout, old: &OldPolicy) -> LineSearchPoint {
-        let n = r.size;
-        let d = self.act_dim();
-        let mean = self.policy.mean.forward(&r.obs, n, &mut self.tape);
-        let mut log_prob = vec![0.0; n];
-        self.policy.log_prob(mean, &r.act, &mut log_prob);
-        let (mut loss, mut surr) = (0.0, 0.0);
-        for (i, (lp, lp_old)) in log_prob.iter().zip(&old.log_prob).enumerate() {
-            let ratio = (lp - lp_old).exp();
-            loss -= ratio * f64::from(r.advantage[i]);
-            surr += ratio * f64::from(r.cost_advantage[i]);
-        }
-        // KL per state: Σ_j ½(((μ_old − μ)² + σ²)/(σ_old² + ε) − 1) + ρ_old − ρ.
-        let ls: Vec<(f64, f64, f64)> = (0..d)
-            .map(|j| {
-                let (rho, rho_old) = (f64::from(self.policy.log_std[j]), f64::from(old.log_std[j]));
-                ((2.0 * rho).exp(), 1.0 / ((2.0 * rho_old).exp() + EPS), rho_old - rho)
-            })
-            .collect();
-        let mut kl = 0.0;
-        for i in 0..n {
-            for (j, (var, inv_var_old, dlog)) in ls.iter().enumerate() {
-                let dm = f64::from(old.mean[i * d + j]) - f64::from(mean[i * d + j]);
-                kl += 0.5 * ((dm * dm + var) * inv_var_old - 1.0) + dlog;
-            }
-        }
-        LineSearchPoint { kl: kl / n as f64, loss: loss / n as f64, surrogate_cost: surr / n as f64 }
-    }
-
-    /// ∇_θ of sign·mean(ratio·weights) at θ = θ_old (ratio = 1, ∇ratio = ∇log π):
-    /// (sign/N)·Σ_i w_i·∇log π(a_i|s_i), with ∂log π/∂μ_j = (a_j − μ_j)/σ_j² (through the mean
-    /// network's backward pass) and ∂log π/∂ρ_j = ((a_j − μ_j)/σ_j)² − 1. Uses the tape of the
-    /// forward pass at θ_old made by [`Cpo::update`].
-    fn surrogate_gradient(&mut self, r: &Rollout, old: &OldPolicy, weights: &[f32], sign: f64) -> Vec<f64> {
-        let (n, d) = (r.size, self.act_dim());
-        // Restore the tape to θ_old's forward pass (evaluate may have run in between).
-        self.policy.mean.forward(&r.obs, n, &mut self.tape);
-        let inv_var: Vec<f64> = old.log_std.iter().map(|ls| (-2.0 * f64::from(*ls)).exp()).collect();
-        let k = sign / n as f64;
-        let mut d_mean = vec![0.0f32; n * d];
-        let mut g_log_std = vec![0.0f64; d];
-        for i in 0..n {
-            let wi = f64::from(weights[i]);
-            for j in 0..d {
-                let diff = f64::from(r.act[i * d + j]) - f64::from(old.mean[i * d + j]);
-                d_mean[i * d + j] = (k * wi * diff * inv_var[j]) as f32;
-                g_log_std[j] += k * wi * (diff * diff * inv_var[j] - 1.0);
-            }
-        }
-        let mut grads = vec![0.0f32; self.policy.mean.num_params()];
-        self.policy.mean.backward(&r.obs, &mut self.tape, &d_mean, Some(&mut grads), None);
-        let mut out: Vec<f64> = grads.iter().map(|v| f64::from(*v)).collect();
-        out.extend(g_log_std);
-        out
-    }
 
     /// Every tensor of the learner for a checkpoint: `policy.mean.{l}.weight|bias`,
     /// `policy.log_std`, `value.*`, `cost_value.*`, `adam.value.m|v`, `adam.cost_value.m|v`.
     pub fn checkpoint_tensors(&self) -> Result<Vec<(String, Tensor)>> {
-        let dev = Device::Cpu;
-        let mut out = self.policy.mean.tensors("policy.mean")?;
-        out.push(("policy.log_std".into(), Tensor::from_slice(&self.policy.log_std, self.act_dim(), &dev)?));
-        for (name, net, adam) in
-            [("value", &self.value, &self.value_adam), ("cost_value", &self.cost_value, &self.cost_value_adam)]
-        {
-            out.extend(net.tensors(name)?);
-            let st = adam.state();
-            out.push((format!("adam.{name}.m"), Tensor::from_slice(&st.m, st.m.len(), &dev)?));
-            out.push((format!("adam.{name}.v"), Tensor::from_slice(&st.v, st.v.len(), &dev)?));
-        }
-        Ok(out)
+        self.ac.tensors()
     }
 
     /// The non-tensor state for a checkpoint's sidecar.
@@ -454,10 +262,7 @@ impl Cpo {
             dims: (self.obs_dim(), self.act_dim()),
             updates: self.updates,
             margin: self.margin,
-            adam_steps: vec![
-                ("value".into(), self.value_adam.state().t),
-                ("cost_value".into(), self.cost_value_adam.state().t),
-            ],
+            adam_steps: self.ac.adam_steps(),
         }
     }
 
@@ -472,24 +277,7 @@ impl Cpo {
     ) -> Result<Self> {
         crate::checkpoint::check_dims(state.dims, obs_space, act_space)?;
         let mut cpo = Self::new(state.config.clone(), obs_space, act_space, 0)?;
-        cpo.policy.mean.load_tensors("policy.mean", tensors)?;
-        let log_std = crate::checkpoint::vector(tensors, "policy.log_std", cpo.act_dim())?;
-        if let Some(i) = log_std.iter().position(|v| !v.is_finite()) {
-            return Err(Error::Checkpoint(format!("tensor policy.log_std has a non-finite value at {i}")));
-        }
-        cpo.policy.log_std = log_std;
-        cpo.value.load_tensors("value", tensors)?;
-        cpo.cost_value.load_tensors("cost_value", tensors)?;
-        let steps: HashMap<String, u64> = state.adam_steps.iter().cloned().collect();
-        for (name, adam) in [("value", &mut cpo.value_adam), ("cost_value", &mut cpo.cost_value_adam)] {
-            let n = adam.state().m.len();
-            let t = *steps.get(name).ok_or_else(|| Error::Checkpoint(format!("no Adam step count for {name}")))?;
-            adam.set_state(AdamState {
-                m: crate::checkpoint::vector(tensors, &format!("adam.{name}.m"), n)?,
-                v: crate::checkpoint::vector(tensors, &format!("adam.{name}.v"), n)?,
-                t,
-            })?;
-        }
+        cpo.ac.load(tensors, &state.adam_steps)?;
         if !state.margin.is_finite() {
             return Err(Error::Checkpoint(format!("margin {} is not finite", state.margin)));
         }
@@ -502,13 +290,7 @@ impl Cpo {
 impl Policy for Cpo {
     /// The mean action (deterministic) or a sample from π(·|obs), clipped to the action box.
     fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Result<Vec<f32>> {
-        self.check_obs(obs)?;
-        let a = if deterministic {
-            self.policy.mean_action(obs, 1, &mut self.tape).to_vec()
-        } else {
-            self.sample_action(obs, rng)?
-        };
-        Ok(self.clip(&a))
+        self.ac.act(obs, deterministic, rng)
     }
 }
 
@@ -555,7 +337,7 @@ impl Learner for Cpo {
     }
 
     fn values(&mut self, obs: &[f32], batch: usize, values: &mut Vec<f32>, cost_values: &mut Vec<f32>) -> Result<()> {
-        self.check_obs_rows(obs, batch)?;
+        self.ac.check_obs_rows(obs, batch)?;
         Cpo::values(self, obs, batch, values, cost_values);
         Ok(())
     }
@@ -581,7 +363,7 @@ impl Learner for Cpo {
             ));
         }
         let obs_space = BoxSpace::uniform(self.obs_dim(), f32::NEG_INFINITY, f32::INFINITY);
-        *self = Cpo::from_checkpoint(state, tensors, &obs_space, &self.action_space)?;
+        *self = Cpo::from_checkpoint(state, tensors, &obs_space, self.ac.action_space())?;
         Ok(())
     }
 
@@ -625,20 +407,17 @@ mod tests {
     fn surrogate_gradients_match_finite_differences() {
         let mut cpo = learner(CpoConfig { hidden: vec![5], ..Default::default() });
         let r = rollout(1, 64);
-        let mean = cpo.policy.mean.forward(&r.obs, r.size, &mut cpo.tape).to_vec();
-        let mut log_prob = vec![0.0; r.size];
-        cpo.policy.log_prob(&mean, &r.act, &mut log_prob);
-        let old = OldPolicy { mean, log_std: cpo.policy.log_std.clone(), log_prob };
-        let g = cpo.surrogate_gradient(&r, &old, &r.advantage, -1.0);
-        let b = cpo.surrogate_gradient(&r, &old, &r.cost_advantage, 1.0);
-        let theta = cpo.policy.flat_params();
+        let old = cpo.ac.old_policy(&r);
+        let g = cpo.ac.surrogate_gradient(&r, &old, &r.advantage, -1.0);
+        let b = cpo.ac.surrogate_gradient(&r, &old, &r.cost_advantage, 1.0);
+        let theta = cpo.ac.policy.flat_params();
         let eps = 1e-2f32;
         for i in (0..theta.len()).step_by(3).chain([theta.len() - 1]) {
             let mut at = |delta: f32| {
                 let mut t = theta.clone();
                 t[i] += delta;
-                cpo.policy.set_flat_params(&t).expect("set");
-                let p = cpo.evaluate(&r, &old);
+                cpo.ac.policy.set_flat_params(&t).expect("set");
+                let p = cpo.ac.evaluate(&r, &old, &r.advantage);
                 (p.loss, p.surrogate_cost)
             };
             let ((lp, sp), (lm, sm)) = (at(eps), at(-eps));
@@ -652,7 +431,7 @@ mod tests {
     fn an_update_respects_the_trust_region_and_logs_its_case() -> Result<()> {
         let mut cpo = learner(CpoConfig { hidden: vec![8, 8], vf_iters: 5, ..Default::default() });
         let r = rollout(2, 256);
-        let before = cpo.policy.flat_params();
+        let before = cpo.ac.policy.flat_params();
         // Feasible: mean episode cost 10 against the limit 25.
         let m = cpo.update(&r, 10.0, 200.0)?;
         let case = m.get("train/cpo_case").expect("case");
@@ -660,7 +439,7 @@ mod tests {
         assert!(m.get("train/kl").expect("kl") <= 0.01 + 1e-12);
         assert!(m.get("train/cpo_c").expect("c") < 0.0);
         if m.get("train/line_search_accepted") == Some(1.0) {
-            assert_ne!(cpo.policy.flat_params(), before);
+            assert_ne!(cpo.ac.policy.flat_params(), before);
             assert!(m.get("train/pi_loss_delta").expect("delta") <= 0.0, "feasible steps do not raise the loss");
         }
         assert_eq!(cpo.updates(), 1);
@@ -683,9 +462,9 @@ mod tests {
             &BoxSpace::uniform(3, -1.0, 1.0),
             &BoxSpace::uniform(1, -1.0, 1.0),
         )?;
-        assert_eq!(back.policy, cpo.policy);
-        assert_eq!((back.value.params(), back.cost_value.params()), (cpo.value.params(), cpo.cost_value.params()));
-        assert_eq!(back.value_adam.state(), cpo.value_adam.state());
+        assert_eq!(back.ac.policy, cpo.ac.policy);
+        assert_eq!((back.ac.value.params(), back.ac.cost_value.params()), (cpo.ac.value.params(), cpo.ac.cost_value.params()));
+        assert_eq!(back.ac.value_adams().0.state(), cpo.ac.value_adams().0.state());
         assert_eq!(back.state(), cpo.state());
         assert!(cpo.margin() > 0.0, "the margin was learned: 0.05·(40 − 25)");
         let mut bad = tensors.clone();
@@ -701,8 +480,8 @@ mod tests {
     fn acting_clips_to_the_box_and_the_mode_is_the_mean() -> Result<()> {
         let mut cpo = learner(CpoConfig { hidden: vec![4], ..Default::default() });
         // Push the mean far outside the box: the output bias.
-        let n = cpo.policy.mean.num_params();
-        cpo.policy.mean.params_mut()[n - 1] = 5.0;
+        let n = cpo.ac.policy.mean.num_params();
+        cpo.ac.policy.mean.params_mut()[n - 1] = 5.0;
         let mut rng = Rng::seed_from(0);
         assert_eq!(cpo.act(&[0.0, 0.0, 0.0], true, &mut rng)?, vec![1.0]);
         assert!(cpo.sample_action(&[0.0, 0.0, 0.0], &mut rng)?[0] > 1.0, "samples are stored unclipped");

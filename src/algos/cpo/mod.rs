@@ -10,10 +10,8 @@
 //! | module | what |
 //! |---|---|
 //! | [`CpoConfig`] | hyperparameters; `Default` = the reference's defaults, with sources |
-//! | [`GaussianPolicy`] | tanh-MLP mean, state-independent log-std (init −0.5) |
-//! | [`fisher`] | the exact Fisher-vector product (a tangent pass and a backward pass) and conjugate gradient |
+//! | [`GaussianPolicy`], [`fisher`], [`value`] | shared with the rest of the on-policy family ([`crate::algos::on_policy`]): the policy (tanh-MLP mean, state-independent log-std, init −0.5), the exact Fisher-vector product and conjugate gradient, the value fit |
 //! | [`solve_dual`] | the case selection (0–4) and the dual solution λ*, ν*: a pure function of scalars |
-//! | [`value`] | the value-network fit, on a tanh pass that vectorises |
 //! | [`Cpo`] | the learner: the update of the paper, step by step |
 //!
 //! It trains in the crate's one loop, [`crate::train::Trainer`], in its on-policy regime.
@@ -39,10 +37,9 @@
 
 mod case;
 mod config;
-pub mod fisher;
 mod learner;
-mod policy;
-pub mod value;
+
+pub use crate::algos::on_policy::{GaussianPolicy, fisher, glorot_uniform, value};
 
 pub use case::{
     CpoCase, DualInputs, DualSolution, EPS, LineSearchPoint, is_zero_cost_gradient, line_search_accepts, solve_dual,
@@ -50,4 +47,3 @@ pub use case::{
 };
 pub use config::CpoConfig;
 pub use learner::{Cpo, CpoState};
-pub use policy::{GaussianPolicy, glorot_uniform};

@@ -148,7 +148,7 @@ pub fn conjugate_gradient(mut apply: impl FnMut(&[f64], &mut [f64]), b: &[f64], 
             break;
         }
         apply(&p, &mut z);
-        let alpha = r_dot_old / (dot(&p, &z) + super::case::EPS);
+        let alpha = r_dot_old / (dot(&p, &z) + super::EPS);
         for i in 0..n {
             x[i] += alpha * p[i];
             r[i] -= alpha * z[i];

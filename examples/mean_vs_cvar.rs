@@ -93,7 +93,7 @@ mod tests {
         assert_eq!(cmp("--frontier-altitudes 0.4,0.8")?.frontier_altitudes, [0.4, 0.8]);
         let err = |s: &str| cmp(s).expect_err(s).to_string();
         assert!(err("--alpha 1.5").contains("1.5"));
-        assert!(err("--algos sac_lag,ppo").contains("ppo"));
+        assert!(err("--algos sac_lag,ppx").contains("ppx"));
         assert!(err("--env pendulum").contains("no cost"));
         assert!(err("--frontier-altitudes 0.4,-1").contains("frontier altitude -1 m"));
         assert!(parse("--bogus 1").expect_err("bogus").to_string().contains("--bogus"));

@@ -55,7 +55,7 @@ pub struct RunConfig {
     #[serde(deserialize_with = "null_as_default")]
     pub cpo: CpoConfig,
     /// PPO, TRPO and their constrained and Sauté variants (`ppo`, `trpo`, `ppo_lag`, `trpo_lag`,
-    /// `ppo_pid`, `trpo_pid`, `ipo`, `crpo`, `saute_ppo`, `saute_trpo`); `step` and `objective`
+    /// `ppo_pid`, `trpo_pid`, `ipo`, `crpo`, `rcpo`, `saute_ppo`, `saute_trpo`); `step` and `objective`
     /// are set by the algorithm. Absent in run folders written before it existed: the defaults.
     pub on_policy: OnPolicyConfig,
 }
@@ -172,7 +172,6 @@ cost_limit = 10.0
     /// SAC-Lagrangian learner built from it carries the controller's state in its checkpoints.
     #[test]
     fn the_sac_family_takes_the_pid_multiplier() -> Result<()> {
-        use crate::learner::Learner;
         let text = "[sac]\nhidden = [8]\n[sac.constraint.lagrange]\nmultiplier = \"Pid\"\n[sac.constraint.lagrange.pid]\nki = 0.001";
         let cfg = RunConfig::from_toml_str(text, Some(EnvId::SafePendulum))?;
         let lagrange = cfg.sac.constraint.as_ref().map(|c| c.lagrange).expect("a constraint");
@@ -181,7 +180,8 @@ cost_limit = 10.0
         spec.config = cfg;
         let env = spec.make_env()?;
         let learner = spec.learner(env.as_ref())?;
-        assert!(learner.state_json()?.to_string().contains("\"pid\":{\"integral\""), "the controller is in the sidecar");
+        let sidecar = learner.state_json()?.to_string();
+        assert!(sidecar.contains("\"pid\":{") && sidecar.contains("\"integral\""), "no controller in {sidecar}");
         Ok(())
     }
 

@@ -17,6 +17,7 @@
 //! | `ppo_pid` | PPO-Lagrangian with the PID multiplier | mean episode cost ≤ d | Stooke et al. 2020, ICML |
 //! | `trpo_pid` | TRPO-Lagrangian with the PID multiplier | mean episode cost ≤ d | Stooke et al. 2020, ICML |
 //! | `ipo` | PPO with the log barrier log(d − Ĵ_C)/t | mean episode cost ≤ d | Liu et al. 2020, AAAI |
+//! | `rcpo` | PPO on the penalised reward r − λc, three timescales | mean episode cost ≤ d | Tessler et al. 2019, ICLR |
 //! | `crpo` | TRPO stepping on the reward or on the violated cost | mean episode cost ≤ d + η | Xu et al. 2021, ICML |
 //! | `saute_ppo` | PPO on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
 //! | `saute_trpo` | TRPO on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
@@ -73,6 +74,8 @@ pub enum Algorithm {
     Ipo,
     /// CRPO: TRPO on the reward or the violated cost.
     Crpo,
+    /// RCPO: PPO on the penalised reward, on three timescales.
+    Rcpo,
     /// Sauté PPO: PPO on the budget-augmented environment.
     SautePpo,
     /// Sauté TRPO: TRPO on the budget-augmented environment.
@@ -81,7 +84,7 @@ pub enum Algorithm {
 
 impl Algorithm {
     /// Every registered algorithm.
-    pub const ALL: [Algorithm; 17] = [
+    pub const ALL: [Algorithm; 18] = [
         Algorithm::Sac,
         Algorithm::SacLag,
         Algorithm::Wcsac,
@@ -97,6 +100,7 @@ impl Algorithm {
         Algorithm::TrpoPid,
         Algorithm::Ipo,
         Algorithm::Crpo,
+        Algorithm::Rcpo,
         Algorithm::SautePpo,
         Algorithm::SauteTrpo,
     ];
@@ -119,6 +123,7 @@ impl Algorithm {
             Algorithm::TrpoPid => "trpo_pid",
             Algorithm::Ipo => "ipo",
             Algorithm::Crpo => "crpo",
+            Algorithm::Rcpo => "rcpo",
             Algorithm::SautePpo => "saute_ppo",
             Algorithm::SauteTrpo => "saute_trpo",
         }
@@ -142,6 +147,7 @@ impl Algorithm {
             Algorithm::TrpoPid => "TRPO-PID-Lagrangian",
             Algorithm::Ipo => "IPO",
             Algorithm::Crpo => "CRPO",
+            Algorithm::Rcpo => "RCPO",
             Algorithm::SautePpo => "Sauté PPO",
             Algorithm::SauteTrpo => "Sauté TRPO",
         }
@@ -180,7 +186,8 @@ impl Algorithm {
             | Algorithm::PpoPid
             | Algorithm::TrpoPid
             | Algorithm::Ipo
-            | Algorithm::Crpo => Some(crate::risk::RiskMeasure::Expectation),
+            | Algorithm::Crpo
+            | Algorithm::Rcpo => Some(crate::risk::RiskMeasure::Expectation),
             Algorithm::Wcsac | Algorithm::WcsacQuantile | Algorithm::CvarSac => {
                 Some(crate::risk::RiskMeasure::Cvar { alpha })
             }
@@ -205,6 +212,7 @@ impl Algorithm {
             Algorithm::TrpoPid => (PolicyStep::Trpo, Objective::Lagrangian, true),
             Algorithm::Ipo => (PolicyStep::Ppo, Objective::Ipo, false),
             Algorithm::Crpo => (PolicyStep::Trpo, Objective::Crpo, false),
+            Algorithm::Rcpo => (PolicyStep::Ppo, Objective::Rcpo, false),
             _ => return None,
         })
     }
@@ -413,6 +421,7 @@ impl RunSpec {
             | Algorithm::TrpoPid
             | Algorithm::Ipo
             | Algorithm::Crpo
+            | Algorithm::Rcpo
             | Algorithm::SautePpo
             | Algorithm::SauteTrpo => Box::new(OnPolicy::new(self.on_policy_config()?, obs, act, self.seed)?),
         })

@@ -105,7 +105,7 @@ fn bad_flags_and_files_are_named() {
     let out = scratch("cli_bad");
     let out_s = out.to_str().expect("utf-8 path");
     let base = ["train", "--env", "safe_pendulum", "--out", out_s];
-    fails_naming(&[&base[..], &["--algo", "ppo"]].concat(), "\"ppo\"");
+    fails_naming(&[&base[..], &["--algo", "ppo_lagg"]].concat(), "\"ppo_lagg\"");
     fails_naming(&["train", "--env", "cartpole", "--out", out_s], "\"cartpole\"");
     fails_naming(&[&base[..], &["--risk-level", "1.5"]].concat(), "1.5");
     fails_naming(&[&base[..], &["--cost-limit", "-3"]].concat(), "-3");

@@ -164,7 +164,9 @@ fn seeded_rows(rows: &[Row]) -> Vec<Row> {
 /// interrupted run continues as the uninterrupted one (rows, final evaluation, weights).
 #[test]
 fn every_method_resumes_exactly_from_a_checkpoint() {
-    let small = "hidden = [8, 8]\nsteps_per_epoch = 200\nvf_iters = 3\ncost_limit = 25.0\n[ppo]\nepochs = 4\nminibatches = 2";
+    // RCPO's timescales hold: critic 3·1e-3 > actor 4·3e-4 > λ 1e-4.
+    let small = "hidden = [8, 8]\nsteps_per_epoch = 200\nvf_iters = 3\ncost_limit = 25.0\n[ppo]\nepochs = 4\nminibatches = 2\n\
+                 [rcpo.lagrange]\nlr = 1e-4";
     for algorithm in Algorithm::ALL.into_iter().filter(|a| a.on_policy_method().is_some()) {
         let mut s = spec(algorithm, small, 800, 4);
         s.config.train.eval_every = 200;

@@ -45,7 +45,7 @@ enum Command {
 #[derive(Args, Debug, Clone)]
 struct RunArgs {
     /// Algorithm: sac, sac_lag, wcsac, wcsac_quantile, saute_sac, cpo, cvar_sac, ppo, trpo, ppo_lag,
-    /// trpo_lag, ppo_pid, trpo_pid, ipo, crpo, saute_ppo, saute_trpo.
+    /// trpo_lag, ppo_pid, trpo_pid, ipo, crpo, rcpo, saute_ppo, saute_trpo.
     #[arg(long, default_value = "wcsac")]
     algo: String,
     /// Environment: pendulum, safe_pendulum, drone.

@@ -3,6 +3,7 @@
 use crate::algos::crpo::CrpoConfig;
 use crate::algos::ipo::IpoConfig;
 use crate::algos::ppo::PpoConfig;
+use crate::algos::rcpo::RcpoConfig;
 use crate::algos::trpo::TrpoConfig;
 use crate::lagrange::LagrangeConfig;
 use crate::{Error, Result};
@@ -32,6 +33,8 @@ pub enum Objective {
     Ipo,
     /// CRPO's switch between Â_R and −Â_C ([`crate::algos::crpo`]).
     Crpo,
+    /// RCPO's penalised reward Â_R − λÂ_C on three timescales ([`crate::algos::rcpo`]).
+    Rcpo,
 }
 
 /// Hyperparameters of PPO, TRPO and their constrained variants. `Default` holds the defaults of
@@ -90,6 +93,8 @@ pub struct OnPolicyConfig {
     pub ipo: IpoConfig,
     /// CRPO's tolerance.
     pub crpo: CrpoConfig,
+    /// RCPO's multiplier (its timescale is checked against the critic's and the actor's).
+    pub rcpo: RcpoConfig,
 }
 
 impl Default for OnPolicyConfig {
@@ -112,6 +117,7 @@ impl Default for OnPolicyConfig {
             lagrange: LagrangeConfig { initial: 1.0, lr: 0.05, ..LagrangeConfig::default() },
             ipo: IpoConfig::default(),
             crpo: CrpoConfig::default(),
+            rcpo: RcpoConfig::default(),
         }
     }
 }
@@ -158,7 +164,19 @@ impl OnPolicyConfig {
         self.trpo.validate()?;
         crate::lagrange::Lagrange::new(self.lagrange)?;
         self.ipo.validate()?;
-        self.crpo.validate()
+        self.crpo.validate()?;
+        crate::lagrange::Lagrange::new(self.rcpo.lagrange)?;
+        if self.objective == Objective::Rcpo {
+            let actor = match self.step {
+                PolicyStep::Ppo => self.ppo.epochs as f64 * self.ppo.pi_lr,
+                // A trust-region step is not a learning rate: RCPO is defined on PPO here.
+                PolicyStep::Trpo => {
+                    return bad("RCPO runs on the PPO step (its actor learning rate is a timescale)".into());
+                }
+            };
+            self.rcpo.check_timescales(self.vf_iters as f64 * self.vf_lr, actor)?;
+        }
+        Ok(())
     }
 }
 

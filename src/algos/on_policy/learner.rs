@@ -7,6 +7,7 @@ use crate::algos::crpo::{self, CrpoTarget};
 use crate::algos::ipo;
 use crate::algos::lagrangian::penalised_advantage;
 use crate::algos::ppo::ppo_step;
+use crate::algos::rcpo;
 use crate::algos::trpo::trpo_step;
 use crate::buffer::rollout::{GaeParams, Rollout};
 use crate::envs::{BoxSpace, Rng};
@@ -90,6 +91,7 @@ impl OnPolicy {
         let policy_adam = Adam::new(AdamConfig::with_lr(config.ppo.pi_lr), ac.policy.num_params());
         let lagrange = match config.objective {
             Objective::Lagrangian => Some(Lagrange::new(config.lagrange)?),
+            Objective::Rcpo => Some(Lagrange::new(config.rcpo.lagrange)?),
             _ => None,
         };
         Ok(Self {
@@ -135,6 +137,13 @@ impl OnPolicy {
                 lagrange.update(mean_ep_cost, d)?;
                 let lambda = lagrange.value();
                 penalised_advantage(&rollout.advantage, &rollout.cost_advantage, lambda, &mut advantage);
+                m.push("train/lambda", lambda);
+            }
+            Objective::Rcpo => {
+                let lagrange = self.lagrange.as_mut().ok_or_else(|| Error::InvalidConfig("no multiplier".into()))?;
+                lagrange.update(mean_ep_cost, d)?;
+                let lambda = lagrange.value();
+                rcpo::penalised_reward_advantage(&rollout.advantage, &rollout.cost_advantage, lambda, &mut advantage);
                 m.push("train/lambda", lambda);
             }
             Objective::Ipo => {
@@ -278,6 +287,8 @@ fn kind_of(step: PolicyStep, objective: Objective) -> &'static str {
         (PolicyStep::Trpo, Objective::Ipo) => "trpo_ipo",
         (PolicyStep::Ppo, Objective::Crpo) => "ppo_crpo",
         (PolicyStep::Trpo, Objective::Crpo) => "crpo",
+        (PolicyStep::Ppo, Objective::Rcpo) => "rcpo",
+        (PolicyStep::Trpo, Objective::Rcpo) => "trpo_rcpo",
     }
 }
 
@@ -425,10 +436,17 @@ mod tests {
                 (Objective::Ipo, 0.0, true),
                 (Objective::Crpo, 0.0, true),
                 (Objective::Crpo, 100.0, false),
+                (Objective::Rcpo, 0.0, true),
             ] {
+                if step == PolicyStep::Trpo && objective == Objective::Rcpo {
+                    continue;
+                }
                 // λ₀ = 0.01: a feasible Lagrangian learner starts (and stays) near the reward objective.
                 let lagrange = crate::lagrange::LagrangeConfig { initial: 0.01, ..OnPolicyConfig::default().lagrange };
-                let mut l = learner(step, objective, OnPolicyConfig { lagrange, ..OnPolicyConfig::default() });
+                // RCPO's timescales with the helper's 3 value steps: critic 3·1e-3 > actor 5·3e-4 > λ 1e-4.
+                let ppo = crate::algos::ppo::PpoConfig { epochs: if objective == Objective::Rcpo { 5 } else { 80 }, ..Default::default() };
+                let rcpo = crate::algos::rcpo::RcpoConfig { lagrange: crate::lagrange::LagrangeConfig { lr: 1e-4, ..crate::algos::rcpo::RcpoConfig::default().lagrange } };
+                let mut l = learner(step, objective, OnPolicyConfig { lagrange, ppo, rcpo, ..OnPolicyConfig::default() });
                 let before = mean_action(&mut l);
                 for _ in 0..3 {
                     let m = l.update(&r, cost)?;

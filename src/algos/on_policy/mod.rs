@@ -17,6 +17,7 @@
 //! | PID-Lagrangian (Stooke, Achiam & Abbeel 2020) | `Ppo` / `Trpo` | `Lagrangian` with [`crate::lagrange::Multiplier::Pid`] | [`crate::lagrange`] |
 //! | IPO (Liu, Ding & Liu 2020) | `Ppo` | `Ipo` | [`crate::algos::ipo`] |
 //! | CRPO (Xu, Liang & Lan 2021) | `Trpo` | `Crpo` | [`crate::algos::crpo`] |
+//! | RCPO (Tessler, Mankowitz & Mannor 2019) | `Ppo` | `Rcpo` | [`crate::algos::rcpo`] |
 //! | Sauté PPO / TRPO (Sootla et al. 2022) | `Ppo` / `Trpo` | `Reward`, on `envs::Saute<E>` | — |
 //!
 //! | module | what |

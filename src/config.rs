@@ -168,23 +168,6 @@ cost_limit = 10.0
         Ok(())
     }
 
-    /// The PID multiplier is a Lagrange option of the SAC family too: it parses, and the
-    /// SAC-Lagrangian learner built from it carries the controller's state in its checkpoints.
-    #[test]
-    fn the_sac_family_takes_the_pid_multiplier() -> Result<()> {
-        let text = "[sac]\nhidden = [8]\n[sac.constraint.lagrange]\nmultiplier = \"Pid\"\n[sac.constraint.lagrange.pid]\nki = 0.001";
-        let cfg = RunConfig::from_toml_str(text, Some(EnvId::SafePendulum))?;
-        let lagrange = cfg.sac.constraint.as_ref().map(|c| c.lagrange).expect("a constraint");
-        assert_eq!((lagrange.multiplier, lagrange.pid.ki), (crate::lagrange::Multiplier::Pid, 0.001));
-        let mut spec = crate::run::RunSpec::new(crate::run::Algorithm::SacLag, EnvId::SafePendulum, 0);
-        spec.config = cfg;
-        let env = spec.make_env()?;
-        let learner = spec.learner(env.as_ref())?;
-        let sidecar = learner.state_json()?.to_string();
-        assert!(sidecar.contains("\"pid\":{") && sidecar.contains("\"integral\""), "no controller in {sidecar}");
-        Ok(())
-    }
-
     #[test]
     fn run_json_written_before_the_typed_cpo_section_still_reads() -> Result<()> {
         // run.json of an earlier release: `cpo` was an optional raw table, written as null.

@@ -39,8 +39,21 @@
 //! | CRPO (η = 0) | 2 | 153.6 | 31.7 | 29.1 |
 //! | CRPO (η = 0) | 3 | 154.9 | 36.6 | 28.5 |
 //!
-//! PID-Lagrangian PPO (`ppo_pid`, OmniSafe's gains, the softplus defaults otherwise), seed 1,
-//! 240k steps: return 175.1, evaluation cost 24.3, training cost 29.2.
+//! The rest of the family with the reference defaults and `steps_per_epoch = 2000` (no tuned file),
+//! seed 1:
+//!
+//! | method | steps | eval return | eval cost (P(C > d)) | train cost |
+//! |---|---|---|---|---|
+//! | PPO-PID-Lagrangian (OmniSafe's gains) | 240k | 175.1 | 24.3 (0.00) | 29.2 |
+//! | TRPO-PID-Lagrangian | 200k | 171.8 | 21.7 (0.00) | 29.2 |
+//! | TRPO-Lagrangian (softplus λ, as the reference) | 200k | 175.9 | 45.2 (1.00) | 53.6 (λ 0.15, too slow) |
+//! | PPO-Lagrangian (softplus λ, as the reference) | 200k | 176.0 | 36.4 (1.00) | 42.8 |
+//! | RCPO (λ lr 0.01) | 200k | 173.3 | 25.9 (0.28) | 34.2 |
+//! | Sauté PPO | 200k | 169.2 | 20.4 (0.00) | 20.4 |
+//! | Sauté TRPO | 200k | 160.3 | 33.6 (0.72) | 19.3 |
+//!
+//! Sauté TRPO is not safe on every evaluation episode at this budget (the Sauté paper reports
+//! almost-sure safety at convergence); its training episodes are.
 //!
 //! Wall time: 17–35 s per learning test in release with a core to itself; 50–68 s each in the test
 //! profile (one test at a time) while another build shared the two cores.

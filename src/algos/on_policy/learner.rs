@@ -492,7 +492,7 @@ mod tests {
             (PolicyStep::Ppo, Objective::Ipo, OnPolicyConfig::default().lagrange),
             (PolicyStep::Trpo, Objective::Crpo, OnPolicyConfig::default().lagrange),
         ] {
-            let ppo = crate::algos::ppo::PpoConfig { minibatches: 4, epochs: 3, ..Default::default() };
+            let ppo = crate::algos::ppo::PpoConfig { minibatches: 4, epochs: 3, value_clip: Some(0.2), ..Default::default() };
             let mut a = learner(step, objective, OnPolicyConfig { lagrange, ppo, ..OnPolicyConfig::default() });
             a.update(&r, 40.0)?;
             let tensors: HashMap<String, Tensor> = a.checkpoint_tensors()?.into_iter().collect();

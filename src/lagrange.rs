@@ -109,7 +109,7 @@ pub struct PidState {
     pub proportional: f64,
     /// D, the EMA of the cost.
     pub cost_ema: f64,
-    /// The last `d_delay` values of D, oldest first (starts as [0]).
+    /// The last `d_delay` values of D, oldest first (starts as `[0]`).
     pub history: Vec<f64>,
     /// λ, the controller's output.
     pub penalty: f64,

@@ -21,9 +21,30 @@ use serde::{Deserialize, Serialize};
 /// let y: f64 = StandardNormal.sample(&mut b);
 /// assert_eq!(x, y);
 /// ```
+///
+/// Deserialising refuses the all-zero state, the one state xoshiro never leaves (it would
+/// return 0 forever: a checkpoint holding it would make every rejection-sampling loop spin).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "RngState")]
 pub struct Rng {
     state: [u64; 4],
+}
+
+/// The serialised form of [`Rng`], checked on the way in.
+#[derive(Deserialize)]
+struct RngState {
+    state: [u64; 4],
+}
+
+impl TryFrom<RngState> for Rng {
+    type Error = String;
+
+    fn try_from(s: RngState) -> Result<Self, String> {
+        if s.state == [0; 4] {
+            return Err("generator state [0, 0, 0, 0] is invalid (xoshiro256++ would return 0 forever)".into());
+        }
+        Ok(Self { state: s.state })
+    }
 }
 
 impl Rng {
@@ -121,5 +142,12 @@ mod tests {
         let json = serde_json::to_string(&rng).expect("serialise");
         let mut back: Rng = serde_json::from_str(&json).expect("deserialise");
         assert_eq!(back.next_u64(), rng.next_u64());
+    }
+
+    #[test]
+    fn an_all_zero_rng_state_is_refused_on_deserialisation() {
+        let err = serde_json::from_str::<Rng>(r#"{"state":[0,0,0,0]}"#).expect_err("all zero");
+        assert!(err.to_string().contains("[0, 0, 0, 0]"), "{err}");
+        assert!(serde_json::from_str::<Rng>(r#"{"state":[0,0,0,1]}"#).is_ok());
     }
 }

@@ -317,6 +317,10 @@ fn invalid_configs_are_rejected_naming_the_field_and_value() {
         (DroneConfig { gravity: 1e300, ..DroneConfig::default() }, "gravity"),
         (DroneConfig { thrust_scale: 1.5, ..DroneConfig::default() }, "thrust_scale = 1.5"),
         (DroneConfig { physics_substeps: 1, ..DroneConfig::default() }, "100 Hz"),
+        (
+            DroneConfig { physics_substeps: 1_000_000_000_000_000, ..DroneConfig::default() },
+            "physics_substeps = 1000000000000000",
+        ),
         (DroneConfig { max_episode_steps: 0, ..DroneConfig::default() }, "max_episode_steps = 0"),
         (DroneConfig { init_z: [1.0, 0.5], ..DroneConfig::default() }, "init_z = [1.0, 0.5]"),
         (DroneConfig { init_x: [-3.0, 0.0], ..DroneConfig::default() }, "init_x"),

@@ -5,6 +5,10 @@ use crate::EnvError;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
 
+/// The most physics substeps per control step a [`DroneConfig`] may ask for (the default is 4;
+/// 10^15 would make one control step run for days).
+pub const MAX_PHYSICS_SUBSTEPS: usize = 1000;
+
 /// A fixed rectangular obstacle (an axis-aligned box collider); touching it is a crash.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -193,7 +197,12 @@ impl DroneConfig {
         positive_f32("body_half_height", self.body_half_height)?;
         positive("drag_time_constant", self.drag_time_constant)?;
         positive("control_frequency", self.control_frequency)?;
-        check(self.physics_substeps >= 1, "physics_substeps", self.physics_substeps, "must be >= 1")?;
+        check(
+            (1..=MAX_PHYSICS_SUBSTEPS).contains(&self.physics_substeps),
+            "physics_substeps",
+            self.physics_substeps,
+            &format!("must be in 1..={MAX_PHYSICS_SUBSTEPS} (each control step runs that many physics steps)"),
+        )?;
         let physics_hz = self.control_frequency * self.physics_substeps as f64;
         check(
             physics_hz >= 100.0,

@@ -134,7 +134,8 @@ fn run_episodes<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
     let (mut returns, mut costs, mut lengths, mut crashed) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let limit = env.max_episode_steps().unwrap_or(usize::MAX);
     for i in 0..cfg.episodes {
-        let mut obs = env.reset(Some(cfg.seed + i as u64));
+        // Seeds wrap past u64::MAX (`--seed 18446744073709551615` evaluates seeds MAX, 0, 1, …).
+        let mut obs = env.reset(Some(cfg.seed.wrapping_add(i as u64)));
         let (mut ret, mut cost, mut len, mut crash) = (0.0, 0.0, 0usize, false);
         loop {
             let action = policy.act(&obs, cfg.deterministic, &mut rng)?;
@@ -201,6 +202,21 @@ mod tests {
         assert!(m.iter().any(|(k, _)| k == "metrics/ep_cost_cvar10"));
         assert_eq!(m[0], ("metrics/ep_ret".into(), a.ret.mean));
         let _ = BoxSpace::uniform(1, -2.0, 2.0);
+        Ok(())
+    }
+
+    #[test]
+    fn an_evaluation_seed_of_u64_max_wraps_instead_of_overflowing() -> Result<()> {
+        let cfg = EvalConfig {
+            episodes: 2,
+            seed: u64::MAX,
+            tail: TailStatsConfig { bootstrap_resamples: 10, ..Default::default() },
+            ..Default::default()
+        };
+        let report = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &cfg)?;
+        let from_zero = EvalConfig { seed: 0, episodes: 1, ..cfg.clone() };
+        let second = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &from_zero)?;
+        assert_eq!(report.returns[1], second.returns[0], "episode 1 of seed u64::MAX is seed 0");
         Ok(())
     }
 

@@ -47,6 +47,7 @@
 //!   same machine: the GEMM kernels are chosen by CPU features).
 
 pub mod error;
+pub mod memory;
 pub mod nn;
 pub mod risk;
 

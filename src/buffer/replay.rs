@@ -125,6 +125,14 @@ impl ReplayBuffer {
                 "replay buffer capacity {capacity}, obs_dim {obs_dim} and act_dim {act_dim} must all be at least 1"
             )));
         }
+        // Every index into a full buffer must be representable (the columns grow with use, so
+        // a large capacity allocates nothing up front; the trainer estimates the memory).
+        let row = obs_dim.checked_mul(2).and_then(|o| o.checked_add(act_dim));
+        if row.and_then(|r| r.checked_mul(capacity)).is_none() {
+            return Err(Error::InvalidConfig(format!(
+                "replay buffer capacity {capacity} × (obs_dim {obs_dim}, act_dim {act_dim}) overflows an index"
+            )));
+        }
         Ok(Self {
             capacity,
             obs_dim,
@@ -177,7 +185,8 @@ impl ReplayBuffer {
             )));
         }
         let (o, a) = (self.obs_dim, self.act_dim);
-        if self.obs.len() < self.capacity * o && self.next == self.obs.len() / o {
+        let rows = self.reward.len();
+        if rows < self.capacity && self.next == rows {
             self.obs.extend_from_slice(t.obs);
             self.act.extend_from_slice(t.act);
             self.next_obs.extend_from_slice(t.next_obs);
@@ -258,12 +267,16 @@ impl ReplayBuffer {
         let [capacity, o, a, len, next] = meta[..] else {
             return Err(Error::Checkpoint(format!("replay.meta has {} entries, expected 5", meta.len())));
         };
-        if o as usize != obs_dim || a as usize != act_dim {
+        let index = |name: &str, v: i64| {
+            usize::try_from(v).map_err(|_| Error::Checkpoint(format!("replay.meta {name} = {v} is not an index")))
+        };
+        let (capacity, len, next) = (index("capacity", capacity)?, index("len", len)?, index("next", next)?);
+        if index("obs_dim", o)? != obs_dim || index("act_dim", a)? != act_dim {
             return Err(Error::Checkpoint(format!(
                 "replay buffer stores obs {o} / act {a}, but the learner has {obs_dim} / {act_dim}"
             )));
         }
-        let mut buf = Self::new(capacity.max(1) as usize, obs_dim, act_dim)?;
+        let mut buf = Self::new(capacity, obs_dim, act_dim).map_err(|e| Error::Checkpoint(e.to_string()))?;
         let col = |name: &str| -> Result<Vec<f32>> { Ok(get(name)?.flatten_all()?.to_vec1::<f32>()?) };
         buf.obs = col("replay.obs")?;
         buf.act = col("replay.act")?;
@@ -280,15 +293,16 @@ impl ReplayBuffer {
             && buf.terminated.len() == rows
             && buf.truncated.len() == rows
             && rows <= buf.capacity
-            && len as usize == rows
-            && (next as usize) < buf.capacity;
+            && len == rows
+            && next < buf.capacity
+            && (rows == buf.capacity || next == rows);
         if !consistent {
             return Err(Error::Checkpoint(format!(
                 "replay buffer columns are inconsistent ({rows} rows, len {len}, next {next}, capacity {capacity})"
             )));
         }
         buf.len = rows;
-        buf.next = next as usize;
+        buf.next = next;
         Ok(buf)
     }
 }
@@ -352,6 +366,43 @@ mod tests {
         assert!(err.to_string().contains("cost inf"), "{err}");
         assert!(buf.is_empty());
         assert!(buf.sample_into(1, &mut Rng::seed_from(0), &mut Batch::default()).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn a_buffer_size_of_i64_max_does_not_overflow() -> Result<()> {
+        // A capacity whose full columns cannot be indexed is an error naming it…
+        let err = ReplayBuffer::new(i64::MAX as usize, 2, 1).expect_err("overflow");
+        assert!(err.to_string().contains("9223372036854775807"), "{err}");
+        // …and a large one that can grows with use, allocating nothing up front.
+        let mut buf = ReplayBuffer::new(1 << 40, 2, 1)?;
+        let (o, a, n) = t(1.0);
+        let tr =
+            Transition { obs: &o, act: &a, reward: 1.0, cost: 0.0, next_obs: &n, terminated: false, truncated: false };
+        buf.push(&tr)?;
+        buf.push(&tr)?;
+        assert_eq!(buf.len(), 2);
+        Ok(())
+    }
+
+    #[test]
+    fn a_replay_meta_with_negative_or_inconsistent_counters_is_refused() -> Result<()> {
+        let mut buf = ReplayBuffer::new(4, 2, 1)?;
+        let (o, a, n) = t(1.0);
+        buf.push(&Transition {
+            obs: &o,
+            act: &a,
+            reward: 1.0,
+            cost: 0.0,
+            next_obs: &n,
+            terminated: false,
+            truncated: false,
+        })?;
+        let mut map: HashMap<_, _> = buf.tensors()?.into_iter().collect();
+        for meta in [[-1i64, 2, 1, 1, 1], [4, 2, 1, 1, 3], [i64::MAX, 2, 1, 1, 1]] {
+            map.insert("replay.meta".into(), Tensor::from_slice(&meta, 5, &Device::Cpu)?);
+            assert!(ReplayBuffer::from_tensors(&map, 2, 1).is_err(), "{meta:?}");
+        }
         Ok(())
     }
 

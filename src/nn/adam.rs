@@ -55,6 +55,9 @@ impl Default for AdamConfig {
     }
 }
 
+/// The most steps an [`Adam`] takes: its bias corrections raise β to the power t as an `i32`.
+pub const MAX_STEPS: u64 = i32::MAX as u64;
+
 /// The optimiser's state: the moments and the step count (checkpointed, so a resumed run
 /// continues exactly).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -115,6 +118,9 @@ impl Adam {
         if state.m.iter().chain(&state.v).any(|x| !x.is_finite()) || state.v.iter().any(|x| *x < 0.0) {
             return Err(Error::Checkpoint("Adam state has non-finite or negative second moments".into()));
         }
+        if state.t > MAX_STEPS {
+            return Err(Error::Checkpoint(format!("Adam step count t = {} exceeds {MAX_STEPS}", state.t)));
+        }
         self.state = state;
         Ok(())
     }
@@ -153,6 +159,12 @@ impl Adam {
                 ),
             });
         }
+        if self.state.t >= MAX_STEPS {
+            return Err(Error::InvalidArgument(format!(
+                "Adam step count t = {} cannot grow past {MAX_STEPS}",
+                self.state.t
+            )));
+        }
         self.state.t += 1;
         let c = &self.config;
         let t = self.state.t as i32;
@@ -185,6 +197,17 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_adam_step_count_near_u64_max_is_an_error_not_an_overflow() {
+        let mut adam = Adam::new(AdamConfig::with_lr(0.01), 1);
+        let huge = AdamState { m: vec![0.0], v: vec![0.0], t: u64::MAX };
+        let err = adam.set_state(huge).expect_err("t = u64::MAX");
+        assert!(err.to_string().contains("18446744073709551615"), "{err}");
+        adam.set_state(AdamState { m: vec![0.0], v: vec![0.0], t: MAX_STEPS }).expect("the bound itself");
+        let err = adam.step(&mut [0.5], &[1.0]).expect_err("past the bound");
+        assert!(err.to_string().contains("cannot grow"), "{err}");
+    }
 
     #[test]
     fn matches_the_textbook_formula_in_f64() {

@@ -137,7 +137,11 @@ pub fn check_hidden(field: &str, hidden: &[usize]) -> Result<()> {
     if hidden.is_empty() || hidden.contains(&0) {
         return Err(Error::InvalidConfig(format!("{field} = {hidden:?}: at least one layer, every width ≥ 1")));
     }
-    Ok(())
+    // Parameters of the hidden layers (input and output widths of at least 1), each held with
+    // its gradient and two Adam moments: 16 bytes, before any activation.
+    let w: Vec<u128> = hidden.iter().map(|&h| h as u128).collect();
+    let weights = w.windows(2).try_fold(w[0] + w[w.len() - 1], |acc, p| acc.checked_add(p[0].checked_mul(p[1])?));
+    crate::memory::check(&format!("{field} = {hidden:?}"), weights.and_then(|n| n.checked_mul(16)))
 }
 
 /// A uniform `f64` in [0, 1) from the top 53 bits of one `next_u64` (the same draw as

@@ -125,6 +125,13 @@ impl TailStatsConfig {
             bounds::check_cost_bound(b)?;
             bounds::check_dkw_confidence(self.confidence)?;
         }
+        if self.bootstrap_resamples > MAX_BOOTSTRAP_RESAMPLES {
+            return Err(Error::InvalidConfig(format!(
+                "bootstrap_resamples = {} exceeds {MAX_BOOTSTRAP_RESAMPLES} (each resample redraws every episode; \
+                 10^3 to 10^4 are ample)",
+                self.bootstrap_resamples
+            )));
+        }
         for (i, a) in self.levels.iter().enumerate() {
             if self.levels[..i].iter().any(|b| b.percent() == a.percent()) {
                 return Err(Error::InvalidConfig(format!(
@@ -136,6 +143,10 @@ impl TailStatsConfig {
         Ok(())
     }
 }
+
+/// The most bootstrap resamples a [`TailStatsConfig`] may ask for: more would take hours on
+/// 500 episodes (and 10^12 would need terabytes for the resampled statistics).
+pub const MAX_BOOTSTRAP_RESAMPLES: usize = 10_000_000;
 
 /// A confidence interval [lo, hi].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -5,29 +5,40 @@
 //! | file | contents |
 //! |---|---|
 //! | `weights-N.safetensors` | every tensor: network weights (`actor.0.weight`, `q1.online.1.bias`, …), optimiser moments (`adam.q1.m`, …), the replay buffer (`replay.*`) |
-//! | `state-N.json` | the [`Sidecar`]: format version, what kind of learner, the weights file's size and FNV-1a hash, and the learner's and trainer's state (configuration, step counters, RNG states, λ, α, optimiser step counts) |
+//! | `state-N.json` | the [`Sidecar`]: format version, what kind of learner, the weights file's size and FNV-1a hash, every tensor's dtype, the state's own hash, and the learner's and trainer's state (configuration, step counters, RNG states, λ, α, optimiser step counts) |
 //! | `latest.json` | the name of the newest complete sidecar |
 //!
-//! Each file is written to a temporary name, flushed to disk and renamed into place, and
-//! `latest.json` is replaced last: a crash at any moment leaves `latest.json` naming the previous
-//! complete checkpoint. Loading checks the version, the kind, the size and the hash of the
-//! weights file, so a corrupt, truncated or mismatched checkpoint is a clear error, never a
-//! half-loaded learner. The two newest checkpoints are kept.
+//! Each file is written to a temporary name unique to the process and the write
+//! (`.latest.json.<pid>-<n>.tmp`), flushed to disk and renamed into place, and `latest.json` is
+//! replaced last: a crash at any moment leaves `latest.json` naming the previous complete
+//! checkpoint. A failed write removes its temporary file; [`remove_temp_files`] clears those a
+//! killed process left (the trainer calls it while it holds the run folder's lock). Loading
+//! checks the version, the kind, the step, the size and the hash of the weights file, the hash of
+//! the state, and that every tensor has the dtype it was written with (an `I64` or `F16` tensor
+//! where an `F32` one was written is refused, never converted), so a corrupt, truncated or
+//! mismatched checkpoint is a clear error, never a half-loaded learner. The two newest
+//! checkpoints are kept.
 
+use crate::error::clip;
 use crate::{Error, Result};
 use candle_core::{Device, Tensor};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The sidecar format version this crate writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 
 /// How many checkpoints a folder keeps.
 const KEEP: usize = 2;
+
+/// The largest step a checkpoint may be taken at (2^53: every counter stays exact as an `f64`
+/// in `progress.csv`, and no step arithmetic can overflow).
+pub const MAX_STEP: u64 = 1 << 53;
 
 /// The JSON sidecar of a checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -44,6 +55,15 @@ pub struct Sidecar<S> {
     pub weights_bytes: u64,
     /// Its FNV-1a 64-bit hash, in hex.
     pub weights_hash: String,
+    /// The dtype of every tensor as written (`"f32"`, `"i64"`); loading refuses any other.
+    /// (Absent in checkpoints written before it: then every tensor must be `f32`, except the
+    /// `*.meta` counters, `i64`.)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dtypes: Option<BTreeMap<String, String>>,
+    /// The FNV-1a hash of `state` (its compact JSON), in hex, so an edited state is refused.
+    /// (Absent in checkpoints written before it.)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_hash: Option<String>,
     /// Everything else.
     pub state: S,
 }
@@ -67,21 +87,67 @@ fn io<T>(path: &Path, r: std::io::Result<T>) -> Result<T> {
     r.map_err(|e| Error::io(path, e))
 }
 
-/// Write `bytes` to `path` atomically: a temporary file, flushed and synced, then renamed.
+/// A temporary name beside `path`, unique to this process and this call:
+/// `.{file name}.{pid}-{n}.{suffix}`, so two writers never share one.
+pub fn temp_path(path: &Path, suffix: &str) -> PathBuf {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let name = path.file_name().map_or_else(|| "file".into(), |n| n.to_string_lossy().to_string());
+    path.with_file_name(format!(".{name}.{}-{n}.{suffix}", std::process::id()))
+}
+
+/// Whether `name` is one of the temporary names [`temp_path`] makes.
+fn is_temp_name(name: &str) -> bool {
+    name.starts_with('.') && (name.ends_with(".tmp") || name.ends_with(".build"))
+}
+
+/// Remove the temporary files ([`temp_path`]) that a killed or failed writer left in `dir`.
+/// Call it only while no other process writes into `dir` (the trainer holds the run folder's
+/// lock). Returns how many it removed; a missing `dir` has none.
+pub fn remove_temp_files(dir: &Path) -> Result<usize> {
+    let entries = match fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(Error::io(dir, e)),
+    };
+    let mut removed = 0;
+    for entry in entries {
+        let entry = io(dir, entry)?;
+        let name = entry.file_name().to_string_lossy().to_string();
+        if is_temp_name(&name) && entry.file_type().is_ok_and(|t| t.is_file()) {
+            let p = entry.path();
+            io(&p, fs::remove_file(&p))?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
+/// Write `bytes` to `path` atomically: a temporary file of a unique name ([`temp_path`]),
+/// flushed and synced, then renamed. On failure (a full disk) the temporary file is removed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("part")));
-    {
+    let tmp = temp_path(path, "tmp");
+    let written = (|| -> Result<()> {
         let mut f = io(&tmp, fs::File::create(&tmp))?;
         io(&tmp, f.write_all(bytes))?;
         io(&tmp, f.sync_all())?;
+        io(path, fs::rename(&tmp, path))
+    })();
+    if written.is_err() {
+        let _ = fs::remove_file(&tmp);
     }
-    io(path, fs::rename(&tmp, path))?;
+    written?;
     if let Some(dir) = path.parent()
         && let Ok(d) = fs::File::open(dir)
     {
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// The name of a dtype in a sidecar.
+fn dtype_name(dtype: candle_core::DType) -> String {
+    dtype.as_str().to_string()
 }
 
 /// Save a checkpoint of `kind` at `step` into `dir` (created if needed): `tensors` into
@@ -93,17 +159,22 @@ pub fn save<S: Serialize>(
     tensors: Vec<(String, Tensor)>,
     state: &S,
 ) -> Result<PathBuf> {
+    if step > MAX_STEP {
+        return Err(Error::Checkpoint(format!("step {step} exceeds the largest checkpoint step {MAX_STEP}")));
+    }
     io(dir, fs::create_dir_all(dir))?;
     let map: HashMap<String, Tensor> = tensors.into_iter().collect();
+    let dtypes: BTreeMap<String, String> = map.iter().map(|(k, t)| (k.clone(), dtype_name(t.dtype()))).collect();
     let weights_file = format!("weights-{step:010}.safetensors");
     let weights_path = dir.join(&weights_file);
-    // Serialise in memory (safetensors writes a sorted header, so the bytes are deterministic),
-    // hash, then write atomically.
-    let tmp = dir.join(format!("{weights_file}.build"));
-    candle_core::safetensors::save(&map, &tmp)?;
-    let bytes = io(&tmp, fs::read(&tmp))?;
-    io(&tmp, fs::remove_file(&tmp))?;
+    // Serialise (safetensors writes a sorted header, so the bytes are deterministic), hash,
+    // then write atomically.
+    let tmp = temp_path(&weights_path, "build");
+    let built = candle_core::safetensors::save(&map, &tmp).map_err(Error::from).and_then(|()| io(&tmp, fs::read(&tmp)));
+    let _ = fs::remove_file(&tmp);
+    let bytes = built?;
     write_atomic(&weights_path, &bytes)?;
+    let state = serde_json::to_value(state)?;
     let sidecar = Sidecar {
         format_version: FORMAT_VERSION,
         kind: kind.to_string(),
@@ -111,6 +182,8 @@ pub fn save<S: Serialize>(
         weights_file,
         weights_bytes: bytes.len() as u64,
         weights_hash: format!("{:016x}", fnv1a64(&bytes)),
+        dtypes: Some(dtypes),
+        state_hash: Some(state_hash(&state)?),
         state,
     };
     let sidecar_file = format!("state-{step:010}.json");
@@ -121,7 +194,12 @@ pub fn save<S: Serialize>(
     Ok(sidecar_path)
 }
 
-/// Remove all but the [`KEEP`] newest checkpoints (by step) and stale temporary files.
+/// The hash a sidecar records for its state: FNV-1a of its compact JSON.
+fn state_hash(state: &serde_json::Value) -> Result<String> {
+    Ok(format!("{:016x}", fnv1a64(&serde_json::to_vec(state)?)))
+}
+
+/// Remove all but the [`KEEP`] newest checkpoints (by step).
 fn prune(dir: &Path) -> Result<()> {
     let mut steps: Vec<String> = Vec::new();
     for entry in io(dir, fs::read_dir(dir))? {
@@ -149,6 +227,14 @@ fn prune(dir: &Path) -> Result<()> {
 pub fn load<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<(HashMap<String, Tensor>, Sidecar<S>)> {
     let latest_path = dir.join("latest.json");
     let latest: Latest = read_json(&latest_path)?;
+    let plain = Path::new(&latest.sidecar).file_name().is_some_and(|n| n == latest.sidecar.as_str());
+    if !plain || !latest.sidecar.starts_with("state-") || !latest.sidecar.ends_with(".json") {
+        return Err(Error::Checkpoint(format!(
+            "{} names {:?}, not a state-N.json file in the folder",
+            latest_path.display(),
+            clip(&latest.sidecar)
+        )));
+    }
     let sidecar_path = dir.join(&latest.sidecar);
     // Check the version and the kind before the state's own fields, so that loading another
     // learner's checkpoint says so instead of naming an unknown field.
@@ -161,8 +247,25 @@ pub fn load<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<(HashMap<Stri
             format!("{} holds a {found:?} checkpoint, not {kind:?}", sidecar_path.display())
         }));
     }
-    let state: S =
-        serde_json::from_value(raw.state).map_err(|e| Error::Checkpoint(format!("{}: {e}", sidecar_path.display())))?;
+    let named = |msg: String| Error::Checkpoint(format!("{}: {msg}", sidecar_path.display()));
+    if raw.step > MAX_STEP {
+        return Err(named(format!("step {} exceeds the largest checkpoint step {MAX_STEP}", raw.step)));
+    }
+    if let Some(recorded) = &raw.state_hash {
+        let hash = state_hash(&raw.state)?;
+        if &hash != recorded {
+            return Err(named(format!("the state has hash {hash}, the sidecar says {recorded} (edited or corrupt)")));
+        }
+    }
+    // The weights file must be a plain name inside the folder.
+    let plain = Path::new(&raw.weights_file).file_name().is_some_and(|n| n == raw.weights_file.as_str());
+    if !plain || !raw.weights_file.ends_with(".safetensors") {
+        return Err(named(format!(
+            "weights_file {} is not a .safetensors file in the folder",
+            clip(&raw.weights_file)
+        )));
+    }
+    let state: S = serde_json::from_value(raw.state).map_err(|e| named(clip(&e.to_string())))?;
     let sidecar = Sidecar {
         format_version: raw.format_version,
         kind: raw.kind,
@@ -170,6 +273,8 @@ pub fn load<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<(HashMap<Stri
         weights_file: raw.weights_file,
         weights_bytes: raw.weights_bytes,
         weights_hash: raw.weights_hash,
+        dtypes: raw.dtypes,
+        state_hash: raw.state_hash,
         state,
     };
     let weights_path = dir.join(&sidecar.weights_file);
@@ -193,12 +298,54 @@ pub fn load<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<(HashMap<Stri
     }
     let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
         .map_err(|e| Error::Checkpoint(format!("{}: {e}", weights_path.display())))?;
+    check_dtypes(&tensors, sidecar.dtypes.as_ref())
+        .map_err(|msg| Error::Checkpoint(format!("{}: {msg}", weights_path.display())))?;
     Ok((tensors, sidecar))
 }
 
+/// Every tensor has the dtype the sidecar records (without a record: `f32`, or `i64` for the
+/// `*.meta` counters), and the sidecar records no tensor the file lacks.
+fn check_dtypes(
+    tensors: &HashMap<String, Tensor>,
+    recorded: Option<&BTreeMap<String, String>>,
+) -> std::result::Result<(), String> {
+    let mut names: Vec<&String> = tensors.keys().collect();
+    names.sort();
+    for name in names {
+        let found = dtype_name(tensors[name].dtype());
+        let expected = match recorded {
+            Some(r) => r.get(name).cloned().ok_or_else(|| format!("tensor {} is not in the sidecar", clip(name)))?,
+            None if name.ends_with(".meta") => dtype_name(candle_core::DType::I64),
+            None => dtype_name(candle_core::DType::F32),
+        };
+        if found != expected {
+            return Err(format!("tensor {} is {found}, it was written as {expected}", clip(name)));
+        }
+    }
+    if let Some(r) = recorded
+        && let Some(missing) = r.keys().find(|k| !tensors.contains_key(*k))
+    {
+        return Err(format!("tensor {} of the sidecar is missing", clip(missing)));
+    }
+    Ok(())
+}
+
+/// The largest sidecar or `latest.json` read (the replay buffer and weights live in the
+/// safetensors file, so a sidecar is kilobytes).
+const MAX_JSON_BYTES: u64 = 64 << 20;
+
 fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
-    let bytes = fs::read(path).map_err(|e| Error::Checkpoint(format!("{}: cannot read: {e}", path.display())))?;
-    serde_json::from_slice(&bytes).map_err(|e| Error::Checkpoint(format!("{}: {e}", path.display())))
+    let cannot = |e: std::io::Error| Error::Checkpoint(format!("{}: cannot read: {e}", path.display()));
+    let len = fs::metadata(path).map_err(cannot)?.len();
+    if len > MAX_JSON_BYTES {
+        return Err(Error::Checkpoint(format!(
+            "{} has {len} bytes, more than a sidecar's {MAX_JSON_BYTES}",
+            path.display()
+        )));
+    }
+    let bytes = fs::read(path).map_err(cannot)?;
+    serde_json::from_slice(&bytes)
+        .map_err(|e| Error::Checkpoint(format!("{}: {}", path.display(), clip(&e.to_string()))))
 }
 
 /// Check that a checkpointed learner's (observation, action) dimensions `dims` match the
@@ -220,6 +367,9 @@ pub fn check_dims(
 /// A tensor of `name` from a loaded checkpoint, flattened to `f32`, with its length checked.
 pub fn vector(tensors: &HashMap<String, Tensor>, name: &str, len: usize) -> Result<Vec<f32>> {
     let t = tensors.get(name).ok_or_else(|| Error::Checkpoint(format!("tensor {name} is missing")))?;
+    if t.dtype() != candle_core::DType::F32 {
+        return Err(Error::Checkpoint(format!("tensor {name} is {}, expected f32", t.dtype().as_str())));
+    }
     let v = t.flatten_all()?.to_vec1::<f32>()?;
     if v.len() != len {
         return Err(Error::Checkpoint(format!("tensor {name} has {} values, expected {len}", v.len())));
@@ -280,6 +430,109 @@ mod tests {
         assert!(err.to_string().contains("latest.json"), "{err}");
         let _ = fs::remove_dir_all(&d);
         Ok(())
+    }
+
+    /// Rewrite tensor `a` of the newest checkpoint in `d` with `dtype`, updating the sidecar's
+    /// size and hash as a careful editor would.
+    fn rewrite_as(d: &Path, step: u64, dtype: candle_core::DType) -> Result<()> {
+        let w = d.join(format!("weights-{step:010}.safetensors"));
+        let mut map = candle_core::safetensors::load(&w, &Device::Cpu)?;
+        let a = map.get("a").expect("a").to_dtype(dtype)?;
+        map.insert("a".into(), a);
+        candle_core::safetensors::save(&map, &w)?;
+        let bytes = fs::read(&w).expect("read");
+        let s = d.join(format!("state-{step:010}.json"));
+        let mut side: serde_json::Value = serde_json::from_slice(&fs::read(&s).expect("read"))?;
+        side["weights_bytes"] = bytes.len().into();
+        side["weights_hash"] = format!("{:016x}", fnv1a64(&bytes)).into();
+        fs::write(&s, serde_json::to_vec(&side)?).expect("write");
+        Ok(())
+    }
+
+    #[test]
+    fn a_tensor_rewritten_as_i64_or_f16_is_refused_not_converted() -> Result<()> {
+        for dtype in [candle_core::DType::I64, candle_core::DType::F16] {
+            let d = dir(&format!("dtype-{}", dtype.as_str()));
+            save(&d, "test", 3, tensors(3.0), &3u32)?;
+            rewrite_as(&d, 3, dtype)?;
+            let err = load::<u32>(&d, "test").expect_err("rewritten dtype");
+            assert!(
+                err.to_string().contains(&format!("tensor a is {}, it was written as f32", dtype.as_str())),
+                "{err}"
+            );
+            // Without the sidecar's record (an older checkpoint), f32 is still required.
+            let s = d.join("state-0000000003.json");
+            let mut side: serde_json::Value = serde_json::from_slice(&fs::read(&s).expect("read"))?;
+            side.as_object_mut().expect("object").remove("dtypes");
+            fs::write(&s, serde_json::to_vec(&side)?).expect("write");
+            let err = load::<u32>(&d, "test").expect_err("rewritten dtype, no record");
+            assert!(err.to_string().contains("it was written as f32"), "{err}");
+            let _ = fs::remove_dir_all(&d);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn an_edited_sidecar_state_or_step_or_path_is_refused() -> Result<()> {
+        let d = dir("edited");
+        save(&d, "test", 4, tensors(4.0), &4u32)?;
+        let s = d.join("state-0000000004.json");
+        let original: serde_json::Value = serde_json::from_slice(&fs::read(&s).expect("read"))?;
+        let mut side = original.clone();
+        side["state"] = 5.into();
+        fs::write(&s, serde_json::to_vec(&side)?).expect("write");
+        let err = load::<u32>(&d, "test").expect_err("edited state");
+        assert!(err.to_string().contains("edited or corrupt"), "{err}");
+        let mut side = original.clone();
+        side["step"] = u64::MAX.into();
+        fs::write(&s, serde_json::to_vec(&side)?).expect("write");
+        let err = load::<u32>(&d, "test").expect_err("step");
+        assert!(err.to_string().contains("18446744073709551615"), "{err}");
+        let mut side = original.clone();
+        side["weights_file"] = "../../etc/passwd.safetensors".into();
+        fs::write(&s, serde_json::to_vec(&side)?).expect("write");
+        let err = load::<u32>(&d, "test").expect_err("path");
+        assert!(err.to_string().contains("not a .safetensors file in the folder"), "{err}");
+        fs::write(d.join("latest.json"), br#"{"sidecar": "../state-0000000004.json"}"#).expect("write");
+        let err = load::<u32>(&d, "test").expect_err("latest path");
+        assert!(err.to_string().contains("not a state-N.json file"), "{err}");
+        assert!(save(&d, "test", u64::MAX, tensors(1.0), &1u32).is_err());
+        let _ = fs::remove_dir_all(&d);
+        Ok(())
+    }
+
+    #[test]
+    fn temp_files_have_unique_names_and_leftovers_are_removed() -> Result<()> {
+        let d = dir("temp");
+        fs::create_dir_all(&d).expect("dir");
+        let target = d.join("latest.json");
+        let (a, b) = (temp_path(&target, "tmp"), temp_path(&target, "tmp"));
+        assert_ne!(a, b, "two writes never share a temporary name");
+        assert!(a.file_name().is_some_and(|n| n.to_string_lossy().contains(&std::process::id().to_string())));
+        // What a killed writer leaves behind, next to files that must stay.
+        fs::write(&a, b"{").expect("write");
+        fs::write(d.join(".weights-0000000001.safetensors.77-0.build"), b"x").expect("write");
+        write_atomic(&target, b"{}")?;
+        assert_eq!(remove_temp_files(&d)?, 2);
+        let left: Vec<String> = fs::read_dir(&d)
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().to_string())
+            .collect();
+        assert_eq!(left, vec!["latest.json".to_string()]);
+        // A write that fails (here: its folder is gone) leaves no temporary file.
+        let gone = d.join("gone").join("x.json");
+        assert!(write_atomic(&gone, b"{}").is_err());
+        assert_eq!(remove_temp_files(&d)?, 0);
+        let _ = fs::remove_dir_all(&d);
+        Ok(())
+    }
+
+    #[test]
+    fn clip_cuts_long_inputs() {
+        assert_eq!(clip("short"), "short");
+        let long = "x".repeat(10_000_000);
+        let c = clip(&long);
+        assert!(c.len() < 300 && c.contains("more bytes"), "{}", c.len());
     }
 
     #[test]

@@ -96,7 +96,8 @@ impl FromStr for EnvId {
         let key = s.to_ascii_lowercase().replace('-', "_");
         EnvId::ALL.into_iter().find(|e| e.id() == key || e.env_name().to_ascii_lowercase() == key).ok_or_else(|| {
             Error::InvalidArgument(format!(
-                "unknown environment {s:?}; known: {}",
+                "unknown environment {:?}; known: {}",
+                crate::error::clip(s),
                 EnvId::ALL.map(|e| e.id()).join(", ")
             ))
         })

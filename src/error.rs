@@ -60,5 +60,17 @@ impl Error {
     }
 }
 
+/// The longest input string an error message repeats, in characters.
+pub const CLIP_CHARS: usize = 200;
+
+/// `text`, cut to [`CLIP_CHARS`] characters (with how many were left out), for error messages
+/// that repeat user input: a 10 MB line must not reach the terminal whole.
+pub fn clip(text: &str) -> String {
+    match text.char_indices().nth(CLIP_CHARS) {
+        None => text.to_string(),
+        Some((cut, _)) => format!("{}… ({} more bytes)", &text[..cut], text.len() - cut),
+    }
+}
+
 /// `Result` with the crate's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;

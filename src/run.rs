@@ -143,8 +143,9 @@ impl FromStr for Algorithm {
     }
 }
 
-/// One training run, by name.
+/// One training run, by name. (`run.json` with a field it does not know is refused.)
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RunSpec {
     /// The algorithm.
     pub algorithm: Algorithm,
@@ -308,10 +309,12 @@ impl RunSpec {
         let learner = self.learner(env.as_ref())?;
         let train = self.train_config();
         train.validate()?;
+        // The trainer locks the folder first; only then is run.json written.
+        let trainer = Trainer::new(env, self.make_env()?, learner, train, run_dir)?;
         if let Some(dir) = run_dir {
             self.save(dir)?;
         }
-        Trainer::new(env, self.make_env()?, learner, train, run_dir)
+        Ok(trainer)
     }
 
     /// The trainer of this run resumed from the newest checkpoint in `run_dir` (this spec must be

@@ -29,6 +29,7 @@
 //! | `progress.csv` | one row per evaluation; columns in the table below |
 //! | `eval.json` | the last evaluation's per-episode returns, costs, lengths and crashes, and its statistics |
 //! | `checkpoint/` | the newest checkpoints ([`crate::checkpoint`]) |
+//! | `.lock` | locked by the trainer writing the folder; holds its process id ([`RunLock`]) |
 //!
 //! | column | meaning |
 //! |---|---|
@@ -41,12 +42,25 @@
 //!
 //! ## Checkpoints and resuming
 //! With `checkpoint_every`, the loop checkpoints at the first episode end (on-policy: epoch
-//! end) after every `checkpoint_every` steps, and at the end of [`Trainer::run`]. At an episode
-//! end the environment's next state is its seeded reset, so nothing of the environment needs
-//! saving: a checkpoint holds the learner ([`Learner::state_json`], [`Learner::tensors`]), the
-//! replay buffer (off-policy; the rollout buffer is empty at an epoch end), and the loop's
-//! counters, generator, unlogged averages and rows. [`Trainer::resume`] continues from the
-//! newest checkpoint exactly as the uninterrupted run would have.
+//! end) after every `checkpoint_every` steps; with a run folder, [`Trainer::run`] always
+//! checkpoints at its end, so every finished run can be evaluated and resumed. A checkpoint
+//! holds the learner ([`Learner::state_json`], [`Learner::tensors`]), the replay buffer
+//! (off-policy; the rollout buffer is empty at an epoch end), and the loop's counters,
+//! generator, unlogged averages and rows. The environment needs no saving: at an episode end
+//! its next state is its seeded reset, and a checkpoint taken mid-episode (the end of a run
+//! that stopped there) holds the episode's actions so far, which resuming replays from the
+//! episode's seeded reset (environments are deterministic given the seed and the actions;
+//! the replayed observation is checked bit for bit against the saved one). A row that was
+//! logged only because the run ended (not on the `eval_every` schedule) is left out of the
+//! checkpoint, with the averages it consumed. So [`Trainer::resume`] continues from the newest
+//! checkpoint exactly as the uninterrupted run would have, from any step: the same rows
+//! (except `time/*`) and the same weights, bit for bit.
+//!
+//! ## The run folder's lock
+//! A trainer with a run folder holds an exclusive lock on its `.lock` file ([`RunLock`]) for its
+//! whole life: a second trainer into the same folder (or `tailsafe train --force` over a
+//! training run) fails at once with an error naming the holder's process id, before it writes
+//! anything. Holding the lock, the trainer removes the temporary files a killed writer left.
 //!
 //! ## Divergence
 //! A NaN or infinite loss or gradient stops training with [`Error::NonFinite`] naming the step
@@ -69,6 +83,87 @@ use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// An exclusive lock on a run folder's `.lock` file, held while a trainer writes the folder
+/// (released when dropped, and by the operating system when the process dies, so a killed
+/// trainer never leaves a stale lock). The file holds the holder's process id.
+#[derive(Debug)]
+pub struct RunLock {
+    file: std::fs::File,
+    path: PathBuf,
+}
+
+impl RunLock {
+    /// The name of the lock file in a run folder.
+    pub const FILE: &'static str = ".lock";
+
+    /// Lock the run folder `dir` (created if needed), or fail at once naming the process that
+    /// holds it.
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        use std::io::{Read, Seek, Write};
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let path = dir.join(Self::FILE);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        match fs4::FileExt::try_lock(&file) {
+            Ok(()) => {}
+            Err(fs4::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                let holder = holder.trim();
+                let who = if holder.is_empty() {
+                    "another process".to_string()
+                } else {
+                    format!("pid {}", crate::error::clip(holder))
+                };
+                return Err(Error::InvalidArgument(format!(
+                    "{} is in use by {who} (it holds {}); wait for it to finish or stop it",
+                    dir.display(),
+                    path.display()
+                )));
+            }
+            Err(fs4::TryLockError::Error(e)) => return Err(Error::io(&path, e)),
+        }
+        let written = file
+            .set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| writeln!(file, "{}", std::process::id()))
+            .and_then(|()| file.flush());
+        written.map_err(|e| Error::io(&path, e))?;
+        Ok(Self { file, path })
+    }
+
+    /// The lock file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The lock file's new path after its folder was renamed (the lock itself follows the
+    /// open file).
+    pub fn moved_to(&mut self, dir: &Path) {
+        self.path = dir.join(Self::FILE);
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = fs4::FileExt::unlock(&self.file);
+    }
+}
+
+/// Remove the temporary files a killed writer left in `run_dir` and its `checkpoint/` (call it
+/// holding the folder's [`RunLock`]).
+fn remove_temp_files(run_dir: &Path) -> Result<()> {
+    checkpoint::remove_temp_files(run_dir)?;
+    checkpoint::remove_temp_files(&run_dir.join("checkpoint"))?;
+    Ok(())
+}
+
 /// How long to train and how often to evaluate and checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -279,7 +374,7 @@ impl LoopState {
     pub(crate) fn checkpoint_due(&mut self, checkpoint_every: Option<u64>) -> bool {
         match (self.next_checkpoint, checkpoint_every) {
             (Some(due), Some(every)) if self.step >= due => {
-                self.next_checkpoint = Some(self.step + every);
+                self.next_checkpoint = Some(self.step.saturating_add(every));
                 true
             }
             _ => false,
@@ -341,6 +436,25 @@ struct TrainerState {
     env: String,
     #[serde(rename = "loop")]
     loop_state: LoopState,
+    /// The off-policy episode in progress at a mid-episode checkpoint (`None` at an episode
+    /// boundary, and in checkpoints written before it was saved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    episode: Option<EpisodeProgress>,
+}
+
+/// A training episode cut by a checkpoint: enough to rebuild the environment's state by
+/// replaying its actions from the episode's seeded reset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EpisodeProgress {
+    /// The environment actions taken so far, `[steps, act_dim]` row-major.
+    actions: Vec<f32>,
+    /// The observation after the last of them (checked against the replay).
+    obs: Vec<f32>,
+    /// The return so far.
+    ret: f64,
+    /// The cost so far.
+    cost: f64,
 }
 
 /// Where the trainer keeps experience: a replay buffer (off-policy) or the epoch's rollout.
@@ -367,6 +481,8 @@ struct Episode {
     obs: Vec<f32>,
     ret: f64,
     cost: f64,
+    /// The environment actions taken in it, for a mid-episode checkpoint.
+    actions: Vec<f32>,
 }
 
 /// The training loop over any [`Learner`]. See the module documentation.
@@ -398,6 +514,10 @@ pub struct Trainer<L: Learner + ?Sized = dyn Learner> {
     episode: Episode,
     last_eval: Option<(u64, EvalReport)>,
     update_secs: f64,
+    /// The averages as they were before a row logged only because the run ended (a checkpoint
+    /// leaves that row out, so a resumed run logs what the uninterrupted one would).
+    unscheduled_row: Option<Averages>,
+    lock: Option<RunLock>,
 }
 
 impl<L: Learner + ?Sized> std::fmt::Debug for Trainer<L> {
@@ -435,6 +555,27 @@ fn check_setup(
     if cfg.checkpoint_every.is_some() && run_dir.is_none() {
         return Err(Error::InvalidConfig("checkpoint_every needs a run folder".into()));
     }
+    if cfg.total_steps > checkpoint::MAX_STEP {
+        return Err(Error::InvalidConfig(format!(
+            "total_steps = {} exceeds {}",
+            cfg.total_steps,
+            checkpoint::MAX_STEP
+        )));
+    }
+    if let Regime::OffPolicy(p) = regime {
+        // The replay buffer grows to min(buffer_size, total_steps) rows of obs, next_obs, act
+        // and four scalars; a batch holds batch_size rows of the same (f32 each).
+        let row = 4 * (2 * obs_dim as u128 + act_dim as u128 + 4);
+        let rows = (p.buffer_size as u128).min(u128::from(cfg.total_steps));
+        crate::memory::check(
+            &format!("buffer_size = {} (over total_steps = {})", p.buffer_size, cfg.total_steps),
+            crate::memory::product(&[rows, row]),
+        )?;
+        crate::memory::check(
+            &format!("batch_size = {}", p.batch_size),
+            crate::memory::product(&[p.batch_size as u128, row]),
+        )?;
+    }
     if let (Regime::OnPolicy(p), Some(t)) = (regime, env.max_episode_steps())
         && p.steps_per_epoch < t
     {
@@ -462,6 +603,14 @@ impl<L: Learner + ?Sized> Trainer<L> {
         let regime = learner.regime();
         check_setup(&cfg, env.as_ref(), eval_env.as_ref(), learner.dims(), &regime, run_dir)?;
         let store = Store::new(&regime, learner.dims())?;
+        let lock = match run_dir {
+            Some(dir) => {
+                let lock = RunLock::acquire(dir)?;
+                remove_temp_files(dir)?;
+                Some(lock)
+            }
+            None => None,
+        };
         let log = match run_dir {
             Some(dir) => Some(RunLog::create(
                 dir,
@@ -475,7 +624,9 @@ impl<L: Learner + ?Sized> Trainer<L> {
             None => None,
         };
         let state = LoopState::new(&cfg, if cfg.eval_every == 0 { u64::MAX } else { cfg.eval_every });
-        Ok(Self::assemble(cfg, env, eval_env, learner, regime, store, state, log))
+        let mut trainer = Self::assemble(cfg, env, eval_env, learner, regime, store, state, log);
+        trainer.lock = lock;
+        Ok(trainer)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -501,13 +652,16 @@ impl<L: Learner + ?Sized> Trainer<L> {
             episode: Episode::default(),
             last_eval: None,
             update_secs: 0.0,
+            unscheduled_row: None,
+            lock: None,
         }
     }
 
     /// Resume from the newest checkpoint in `run_dir/checkpoint`, with fresh instances of the
     /// same environment and a fresh `learner` built with the run's configuration (its state is
     /// restored from the checkpoint). `total_steps` may be raised to train longer than first
-    /// planned.
+    /// planned; below the checkpoint's step it is an error, as is resuming a finished run
+    /// without raising it. The run folder is locked first ([`RunLock`]).
     pub fn resume(
         env: impl SafeEnv + 'static,
         eval_env: impl SafeEnv + 'static,
@@ -515,14 +669,34 @@ impl<L: Learner + ?Sized> Trainer<L> {
         run_dir: &Path,
         total_steps: Option<u64>,
     ) -> Result<Self> {
-        let (env, eval_env): (Box<dyn SafeEnv>, Box<dyn SafeEnv>) = (Box::new(env), Box::new(eval_env));
+        let (mut env, eval_env): (Box<dyn SafeEnv>, Box<dyn SafeEnv>) = (Box::new(env), Box::new(eval_env));
+        let lock = RunLock::acquire(run_dir)?;
+        remove_temp_files(run_dir)?;
         let (tensors, sidecar) = checkpoint::load::<TrainerState>(&run_dir.join("checkpoint"), learner.kind())?;
-        let TrainerState { learner: learner_state, mut train, env: env_name, loop_state } = sidecar.state;
+        let step = sidecar.step;
+        let TrainerState { learner: learner_state, mut train, env: env_name, loop_state, episode } = sidecar.state;
         if env_name != env.name() {
-            return Err(Error::Checkpoint(format!("the checkpoint was trained on {env_name}, not {}", env.name())));
+            return Err(Error::Checkpoint(format!(
+                "the checkpoint was trained on {}, not {}",
+                crate::error::clip(&env_name),
+                env.name()
+            )));
         }
-        if let Some(t) = total_steps {
-            train.total_steps = t;
+        check_loop_state(&loop_state, step, &train)?;
+        match total_steps {
+            Some(t) if t < step => {
+                return Err(Error::InvalidArgument(format!(
+                    "total steps {t} is below the run's current step {step}: pass more steps to train longer"
+                )));
+            }
+            Some(t) => train.total_steps = t,
+            None if step >= train.total_steps => {
+                return Err(Error::InvalidArgument(format!(
+                    "the run is complete ({step} of {} steps): pass more steps to train longer",
+                    train.total_steps
+                )));
+            }
+            None => {}
         }
         let regime = learner.regime();
         check_setup(&train, env.as_ref(), eval_env.as_ref(), learner.dims(), &regime, Some(run_dir))?;
@@ -542,8 +716,33 @@ impl<L: Learner + ?Sized> Trainer<L> {
             }
             Regime::OnPolicy(_) => Store::new(&regime, learner.dims())?,
         };
+        let current = match episode {
+            Some(progress) => {
+                if !matches!(regime, Regime::OffPolicy(_)) {
+                    return Err(Error::Checkpoint("an on-policy checkpoint holds an episode in progress".into()));
+                }
+                replay_episode(env.as_mut(), train.seed, loop_state.episode, learner.dims().1, progress)?
+            }
+            None => Episode::default(),
+        };
         let log = Some(RunLog::open(run_dir));
-        Ok(Self::assemble(train, env, eval_env, learner, regime, store, loop_state, log))
+        let mut trainer = Self::assemble(train, env, eval_env, learner, regime, store, loop_state, log);
+        trainer.episode = current;
+        trainer.lock = Some(lock);
+        Ok(trainer)
+    }
+
+    /// Point the trainer at its run folder's new path after the folder was renamed (as
+    /// `tailsafe train` does: it builds a run beside the old one and swaps it in when it starts).
+    pub fn relocate(&mut self, run_dir: &Path) -> Result<()> {
+        if self.log.is_none() {
+            return Err(Error::InvalidConfig("a trainer without a run folder cannot be relocated".into()));
+        }
+        self.log = Some(RunLog::open(run_dir));
+        if let Some(lock) = &mut self.lock {
+            lock.moved_to(run_dir);
+        }
+        Ok(())
     }
 
     /// The learner.
@@ -572,8 +771,8 @@ impl<L: Learner + ?Sized> Trainer<L> {
     }
 
     /// Train until `total_steps` and evaluate; see the module documentation. With a run
-    /// folder, the final evaluation goes to `eval.json` and, with `checkpoint_every`, a last
-    /// checkpoint is written.
+    /// folder, the final evaluation goes to `eval.json` and a last checkpoint is written (with
+    /// or without `checkpoint_every`), so the run can be evaluated and resumed.
     pub fn run(&mut self) -> Result<TrainSummary> {
         let started = Instant::now();
         let (steps0, updates0) = (self.state.step, self.update_secs);
@@ -584,9 +783,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
         };
         if let Some(log) = &self.log {
             log.write_report("eval.json", &final_eval)?;
-            if self.cfg.checkpoint_every.is_some() {
-                self.checkpoint()?;
-            }
+            self.checkpoint()?;
         }
         let total = started.elapsed().as_secs_f64().max(1e-9);
         Ok(TrainSummary {
@@ -606,6 +803,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
             progress_bar(&self.cfg, self.state.step, target, format!("{} {}", self.learner.kind(), self.env.name()));
         let mut interval = (Instant::now(), self.state.step, self.update_secs);
         while self.state.step < target {
+            self.unscheduled_row = None;
             // Collect (and update) until the next point where a row or a checkpoint may be due.
             let at_episode_boundary = match self.regime {
                 Regime::OffPolicy(p) => self.off_policy_step(&p)?,
@@ -616,9 +814,13 @@ impl<L: Learner + ?Sized> Trainer<L> {
             };
             let n = self.state.step;
             // Evaluate and log a row.
-            if n >= self.state.next_eval || n >= self.cfg.total_steps {
+            let scheduled = n >= self.state.next_eval;
+            if scheduled || n >= self.cfg.total_steps {
                 let report = evaluate(self.eval_env.as_mut(), self.learner.as_mut(), &self.cfg.eval)?;
                 let (episodes, updates) = (self.state.episode, self.learner.updates());
+                if !scheduled {
+                    self.unscheduled_row = Some(self.state.averages.clone());
+                }
                 self.state.log_row(episodes, updates, &report, &mut interval, self.update_secs, self.log.as_ref())?;
                 if let Some(bar) = &bar {
                     bar.set_message(format!(
@@ -630,8 +832,10 @@ impl<L: Learner + ?Sized> Trainer<L> {
                     ));
                 }
                 self.last_eval = Some((n, report));
-                let every = if self.cfg.eval_every == 0 { u64::MAX } else { self.cfg.eval_every };
-                self.state.next_eval = n.saturating_add(every);
+                if scheduled {
+                    let every = if self.cfg.eval_every == 0 { u64::MAX } else { self.cfg.eval_every };
+                    self.state.next_eval = n.saturating_add(every);
+                }
             }
             // Checkpoint at an episode boundary if one is due.
             if at_episode_boundary && self.state.checkpoint_due(self.cfg.checkpoint_every) {
@@ -666,7 +870,9 @@ impl<L: Learner + ?Sized> Trainer<L> {
         } else {
             self.learner.explore(&self.episode.obs, &mut self.state.rng)?
         };
-        let step = self.env.step(&self.learner.env_action(&action))?;
+        let env_action = self.learner.env_action(&action);
+        let step = self.env.step(&env_action)?;
+        self.episode.actions.extend_from_slice(&env_action);
         // 2. Store, with the true next observation (also on truncation).
         buffer.push(&Transition {
             obs: &self.episode.obs,
@@ -796,14 +1002,97 @@ impl<L: Learner + ?Sized> Trainer<L> {
         if let Store::Replay { buffer, .. } = &self.store {
             tensors.extend(buffer.tensors()?);
         }
+        let mut loop_state = self.state.clone();
+        if let Some(averages) = &self.unscheduled_row {
+            loop_state.rows.pop();
+            loop_state.averages = averages.clone();
+        }
+        let episode = (!self.episode.obs.is_empty()).then(|| EpisodeProgress {
+            actions: self.episode.actions.clone(),
+            obs: self.episode.obs.clone(),
+            ret: self.episode.ret,
+            cost: self.episode.cost,
+        });
         let state = TrainerState {
             learner: self.learner.state_json()?,
             train: self.cfg.clone(),
             env: self.env.name().to_string(),
-            loop_state: self.state.clone(),
+            loop_state,
+            episode,
         };
         checkpoint::save(&log.dir().join("checkpoint"), self.learner.kind(), self.state.step, tensors, &state)
     }
+}
+
+/// Check a checkpoint's loop state against its step and configuration: every counter in range,
+/// so no arithmetic on it can overflow and no schedule is already past.
+fn check_loop_state(s: &LoopState, step: u64, train: &TrainConfig) -> Result<()> {
+    let bad = |msg: String| Err(Error::Checkpoint(format!("loop state: {msg}")));
+    if s.step != step {
+        return bad(format!("step {} differs from the sidecar's step {step}", s.step));
+    }
+    if s.step > checkpoint::MAX_STEP {
+        return bad(format!("step {} exceeds {}", s.step, checkpoint::MAX_STEP));
+    }
+    if s.episode > s.step {
+        return bad(format!("episode {} exceeds the step {}", s.episode, s.step));
+    }
+    if s.next_eval <= s.step && s.step < train.total_steps {
+        return bad(format!("next evaluation at step {} is not after the step {}", s.next_eval, s.step));
+    }
+    if let Some(due) = s.next_checkpoint
+        && train.checkpoint_every.is_none()
+    {
+        return bad(format!("a checkpoint is due at step {due} but checkpoint_every is not set"));
+    }
+    if s.rows.len() as u64 > s.step {
+        return bad(format!("{} rows for {} steps", s.rows.len(), s.step));
+    }
+    if !(s.safety.total_cost.is_finite() && s.safety.total_cost >= 0.0) || s.safety.crashes > s.step {
+        return bad(format!("training safety {:?} is out of range", s.safety));
+    }
+    Ok(())
+}
+
+/// The episode in progress at a mid-episode checkpoint, rebuilt: `env` is reset with the
+/// episode's seed and stepped through the saved actions; the last observation must match the
+/// saved one bit for bit.
+fn replay_episode(
+    env: &mut dyn SafeEnv,
+    seed: u64,
+    episode: u64,
+    act_dim: usize,
+    progress: EpisodeProgress,
+) -> Result<Episode> {
+    let EpisodeProgress { actions, obs: saved, ret, cost } = progress;
+    let limit = env.max_episode_steps().unwrap_or(usize::MAX);
+    if actions.is_empty() || !actions.len().is_multiple_of(act_dim) || actions.len() / act_dim > limit {
+        return Err(Error::Checkpoint(format!(
+            "the episode in progress has {} action values, not 1 to {limit} steps of {act_dim}",
+            actions.len()
+        )));
+    }
+    let mut obs = env.reset(Some(episode_seed(seed, episode)));
+    for (i, action) in actions.chunks(act_dim).enumerate() {
+        let step = env.step(action)?;
+        if step.terminated || step.truncated {
+            return Err(Error::Checkpoint(format!(
+                "replaying the episode in progress of {}: it ended at step {} of {}",
+                env.name(),
+                i + 1,
+                actions.len() / act_dim
+            )));
+        }
+        obs = step.obs;
+    }
+    let same = obs.len() == saved.len() && obs.iter().zip(&saved).all(|(a, b)| a.to_bits() == b.to_bits());
+    if !same || !ret.is_finite() || !cost.is_finite() {
+        return Err(Error::Checkpoint(format!(
+            "replaying the episode in progress of {} does not reach its saved observation (or its return/cost is not finite)",
+            env.name()
+        )));
+    }
+    Ok(Episode { obs, ret, cost, actions })
 }
 
 /// Restore `learner` (built with the run's configuration) from the newest checkpoint in

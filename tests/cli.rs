@@ -118,3 +118,398 @@ fn bad_flags_and_files_are_named() {
     fails_naming(&["compare", "--env", "pendulum", "--out", out_s], "no cost");
     fails_naming(&["compare", "--algos", "wcsac,wcsac", "--out", out_s], "listed twice");
 }
+
+// ---- Issue 13: reliability. Each test is named after the defect it guards against. ----
+
+/// `train … --out {out}` with the smoke configuration and `extra` flags.
+fn train_into(out: &Path, extra: &[&str]) -> Output {
+    let out_s = out.to_str().expect("utf-8 path");
+    let mut args = vec!["train", "--algo", "sac_lag", "--env", "safe_pendulum", "--config", SMOKE, "--out", out_s];
+    args.extend_from_slice(extra);
+    tailsafe(&args)
+}
+
+/// Every file under `dir` with its bytes (the lock file left out).
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("read_dir") {
+            let p = e.expect("entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().is_some_and(|n| n != ".lock") {
+                files.push((p.clone(), std::fs::read(&p).expect("read")));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+/// A command that fails with a message naming `needle`, and neither panics nor aborts.
+fn fails_cleanly(o: &Output, needle: &str) {
+    assert!(!o.status.success(), "should fail:\n{}", text(o));
+    assert_eq!(o.status.code(), Some(1), "an error, not a panic (101) or an abort (a signal):\n{}", text(o));
+    assert!(text(o).contains(needle), "the error should name {needle:?}:\n{}", text(o));
+}
+
+#[test]
+fn force_with_a_rejected_flag_keeps_the_old_run() {
+    let out = scratch("cli_force_rejected");
+    let o = train_into(&out, &["--steps", "600"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let before = snapshot(&run);
+    assert!(before.iter().any(|(p, _)| p.ends_with("run.json")));
+    for (flags, needle) in [
+        (&["--threads", "0"][..], "threads = 0"),
+        (&["--steps", "0"][..], "total_steps = 0"),
+        (&["--checkpoint-every", "0"][..], "checkpoint_every = 0"),
+        (&["--risk-level", "7"][..], "7"),
+    ] {
+        let o = train_into(&out, &[flags, &["--force"]].concat());
+        fails_cleanly(&o, needle);
+        assert_eq!(snapshot(&run), before, "--force with {flags:?} must leave the old run as it was");
+    }
+    // Nothing is left beside the run either.
+    let names: Vec<String> = std::fs::read_dir(&out)
+        .expect("out")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(names, vec!["safe_pendulum__sac_lag__0".to_string()]);
+    // A valid --force replaces it.
+    let o = train_into(&out, &["--steps", "500", "--force"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("500 steps"), "{}", text(&o));
+}
+
+#[test]
+fn a_rejected_flag_leaves_no_run_folder_that_blocks_the_rerun() {
+    let out = scratch("cli_rejected_leaves_nothing");
+    fails_cleanly(&train_into(&out, &["--threads", "0"]), "threads = 0");
+    assert!(!out.join("safe_pendulum__sac_lag__0").exists(), "a rejected run leaves no folder");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "the rerun is not blocked:\n{}", text(&o));
+}
+
+#[test]
+fn a_second_trainer_into_a_locked_run_folder_fails_naming_the_pid() {
+    let out = scratch("cli_locked");
+    let out_s = out.to_str().expect("utf-8 path").to_string();
+    let mut first = Command::new(env!("CARGO_BIN_EXE_tailsafe"))
+        .args(["train", "--algo", "sac_lag", "--env", "safe_pendulum", "--config", SMOKE, "--steps", "10000000"])
+        .args(["--out", &out_s])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let start = std::time::Instant::now();
+    while !run.join("run.json").exists() {
+        assert!(start.elapsed().as_secs() < 60, "the first trainer did not start");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let pid = first.id().to_string();
+    let before = std::fs::read(run.join("run.json")).expect("run.json");
+    // Another configuration into the same folder, with --force or --resume: refused, naming the pid.
+    let other = out.join("other.toml");
+    std::fs::write(&other, "[sac]\nhidden = [64, 64]\nthreads = 1\n[train]\nprogress_bar = false\n").expect("write");
+    let o = tailsafe(&[
+        "train",
+        "--algo",
+        "sac_lag",
+        "--env",
+        "safe_pendulum",
+        "--config",
+        other.to_str().expect("utf-8"),
+        "--out",
+        &out_s,
+        "--force",
+    ]);
+    let _ = first.kill();
+    let _ = first.wait();
+    fails_cleanly(&o, &format!("in use by pid {pid}"));
+    assert_eq!(
+        std::fs::read(run.join("run.json")).expect("run.json"),
+        before,
+        "the running trainer's run.json is untouched"
+    );
+    // Once the holder is gone, the folder can be replaced.
+    let o = train_into(&out, &["--steps", "500", "--force"]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn resume_into_a_locked_run_folder_fails_naming_the_pid() {
+    let out = scratch("cli_locked_resume");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let lock = tailsafe::train::RunLock::acquire(&run).expect("lock");
+    fails_cleanly(
+        &train_into(&out, &["--steps", "1000", "--resume"]),
+        &format!("in use by pid {}", std::process::id()),
+    );
+    drop(lock);
+    let o = train_into(&out, &["--steps", "1000", "--resume"]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn ordinary_input_never_panics_aborts_or_hangs() {
+    let out = scratch("cli_huge_values");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let run_s = run.to_str().expect("utf-8");
+    // eval --seed u64::MAX overflowed in eval.rs.
+    let o = tailsafe(&["eval", "--run", run_s, "--episodes", "3", "--seed", "18446744073709551615"]);
+    assert!(o.status.success(), "{}", text(&o));
+    // buffer_size = i64::MAX overflowed in replay.rs; a large buffer over a long run needs
+    // more memory than the machine has.
+    let path = out.join("buffer.toml");
+    std::fs::write(&path, "[sac]\nbuffer_size = 1000000000000\n").expect("write");
+    let o = tailsafe(&[
+        "train",
+        "--algo",
+        "sac",
+        "--env",
+        "pendulum",
+        "--config",
+        path.to_str().expect("utf-8"),
+        "--steps",
+        "9000000000000000",
+        "--out",
+        out.to_str().expect("utf-8"),
+        "--force",
+    ]);
+    fails_cleanly(&o, "buffer_size = 1000000000000");
+    fails_cleanly(&o, "of memory");
+    for (toml, needle) in [
+        ("[sac]\nbuffer_size = 9223372036854775807\n", "9223372036854775807"),
+        ("[sac]\nbatch_size = 1000000000000\n", "batch_size = 1000000000000"),
+        ("[sac]\nhidden = [1000000000000]\n", "hidden = [1000000000000]"),
+        ("[sac]\nhidden = [4000000000, 4000000000]\n", "memory"),
+        ("[train.eval.tail]\nbootstrap_resamples = 1000000000000\n", "bootstrap_resamples = 1000000000000"),
+        ("[drone]\nphysics_substeps = 1000000000000000\n", "physics_substeps = 1000000000000000"),
+    ] {
+        let path = out.join("huge.toml");
+        std::fs::write(&path, toml).expect("write");
+        let env = if toml.contains("drone") { "drone" } else { "safe_pendulum" };
+        let o = tailsafe(&[
+            "train",
+            "--algo",
+            "sac_lag",
+            "--env",
+            env,
+            "--config",
+            path.to_str().expect("utf-8"),
+            "--steps",
+            "100000",
+            "--out",
+            out.to_str().expect("utf-8"),
+            "--force",
+        ]);
+        fails_cleanly(&o, needle);
+    }
+}
+
+/// Edit the newest sidecar of `run`'s checkpoint with `edit`, updating its state hash as a
+/// careful editor would (so the field's own check is what must refuse it).
+fn edit_sidecar(run: &Path, edit: impl Fn(&mut serde_json::Value)) {
+    let ckpt = run.join("checkpoint");
+    let latest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ckpt.join("latest.json")).expect("latest")).expect("json");
+    let path = ckpt.join(latest["sidecar"].as_str().expect("name"));
+    let mut side: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).expect("sidecar")).expect("json");
+    edit(&mut side["state"]);
+    let hash = tailsafe::checkpoint::fnv1a64(&serde_json::to_vec(&side["state"]).expect("json"));
+    side["state_hash"] = format!("{hash:016x}").into();
+    std::fs::write(&path, serde_json::to_vec_pretty(&side).expect("json")).expect("write");
+}
+
+#[test]
+fn a_checkpoint_sidecar_with_bad_fields_is_refused() {
+    let out = scratch("cli_sidecar");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let pristine = snapshot(&run);
+    let restore = || {
+        for (p, bytes) in &pristine {
+            std::fs::write(p, bytes).expect("restore");
+        }
+    };
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit)> = vec![
+        // An all-zero generator made resume loop forever.
+        ("[0, 0, 0, 0]", Box::new(|s| s["loop"]["rng"]["state"] = serde_json::json!([0, 0, 0, 0]))),
+        // A step near u64::MAX overflowed.
+        ("18446744073709551615", Box::new(|s| s["loop"]["step"] = u64::MAX.into())),
+        ("out of range", Box::new(|s| s["loop"]["safety"]["crashes"] = u64::MAX.into())),
+        ("exceeds", Box::new(|s| s["loop"]["episode"] = (u64::MAX - 1).into())),
+    ];
+    for (needle, edit) in cases {
+        edit_sidecar(&run, edit);
+        let o = train_into(&out, &["--steps", "1000", "--resume"]);
+        fails_cleanly(&o, needle);
+        restore();
+    }
+    // Adam's step count near u64::MAX (in the learner's state).
+    edit_sidecar(&run, |s| {
+        let steps = s["learner"]["adam_steps"].as_array_mut().expect("adam_steps");
+        steps[0][1] = u64::MAX.into();
+    });
+    fails_cleanly(&train_into(&out, &["--steps", "1000", "--resume"]), "18446744073709551615");
+    restore();
+    let o = train_into(&out, &["--steps", "1000", "--resume"]);
+    assert!(o.status.success(), "the restored checkpoint resumes:\n{}", text(&o));
+}
+
+#[test]
+fn a_default_run_without_checkpoint_every_can_be_evaluated_and_resumed() {
+    let out = scratch("cli_default_run_eval");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let o = tailsafe(&["eval", "--run", run.to_str().expect("utf-8"), "--episodes", "3"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = train_into(&out, &["--steps", "700", "--resume"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("700 steps"), "{}", text(&o));
+}
+
+#[test]
+fn inputs_that_were_accepted_silently_are_errors() {
+    let out = scratch("cli_silent_inputs");
+    let o = train_into(&out, &["--steps", "600"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let run_s = run.to_str().expect("utf-8");
+    // Flags a resumed run cannot honour.
+    fails_cleanly(&train_into(&out, &["--resume", "--steps", "900", "--threads", "2"]), "--threads");
+    fails_cleanly(
+        &train_into(&out, &["--resume", "--steps", "900", "--checkpoint-every", "100"]),
+        "--checkpoint-every",
+    );
+    let other = out.join("other.toml");
+    std::fs::write(&other, std::fs::read_to_string(SMOKE).expect("smoke").replace("[32, 32]", "[16, 16]"))
+        .expect("write");
+    fails_cleanly(
+        &tailsafe(&[
+            "train",
+            "--algo",
+            "sac_lag",
+            "--env",
+            "safe_pendulum",
+            "--config",
+            other.to_str().expect("utf-8"),
+            "--out",
+            out.to_str().expect("utf-8"),
+            "--resume",
+            "--steps",
+            "900",
+        ]),
+        "--config",
+    );
+    fails_cleanly(&train_into(&out, &["--resume", "--steps", "900", "--force"]), "exclude each other");
+    fails_cleanly(&train_into(&out, &["--resume", "--steps", "900", "--cost-limit", "5"]), "--cost-limit 5");
+    // --steps below the current step, and a finished run resumed without more steps.
+    fails_cleanly(&train_into(&out, &["--resume", "--steps", "300"]), "below the run's current step 600");
+    let resume_same = tailsafe(&[
+        "train",
+        "--algo",
+        "sac_lag",
+        "--env",
+        "safe_pendulum",
+        "--out",
+        out.to_str().expect("utf-8"),
+        "--resume",
+    ]);
+    fails_cleanly(&resume_same, "complete");
+    // A negative cost limit in eval (train rejects it).
+    fails_cleanly(&tailsafe(&["eval", "--run", run_s, "--episodes", "2", "--cost-limit=-1"]), "--cost-limit -1");
+    // Unknown [cpo] keys in a SAC-family run.
+    let cpo = out.join("cpo.toml");
+    std::fs::write(&cpo, "[cpo]\ntarget_kll = 0.1\n").expect("write");
+    fails_cleanly(
+        &tailsafe(&[
+            "train",
+            "--algo",
+            "sac_lag",
+            "--env",
+            "safe_pendulum",
+            "--config",
+            cpo.to_str().expect("utf-8"),
+            "--out",
+            out.to_str().expect("utf-8"),
+            "--force",
+        ]),
+        "target_kll",
+    );
+    // An extra field, and a relabelled algorithm, in run.json.
+    let json = run.join("run.json");
+    let original = std::fs::read_to_string(&json).expect("run.json");
+    let mut spec: serde_json::Value = serde_json::from_str(&original).expect("json");
+    spec["extra"] = 1.into();
+    std::fs::write(&json, serde_json::to_vec(&spec).expect("json")).expect("write");
+    fails_cleanly(&tailsafe(&["eval", "--run", run_s, "--episodes", "2"]), "extra");
+    let mut spec: serde_json::Value = serde_json::from_str(&original).expect("json");
+    spec["algorithm"] = "wcsac".into();
+    std::fs::write(&json, serde_json::to_vec(&spec).expect("json")).expect("write");
+    fails_cleanly(&tailsafe(&["eval", "--run", run_s, "--episodes", "2"]), "run.json describes wcsac");
+    fails_cleanly(&train_into(&out, &["--resume", "--steps", "900"]), "run.json describes wcsac");
+    std::fs::write(&json, original).expect("write");
+}
+
+#[test]
+fn eval_never_overwrites_a_report_and_writes_elsewhere_with_out() {
+    let out = scratch("cli_eval_reports");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let run_s = run.to_str().expect("utf-8");
+    for _ in 0..2 {
+        let o = tailsafe(&["eval", "--run", run_s, "--episodes", "2"]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let o = tailsafe(&["eval", "--run", run_s, "--episodes", "2", "--seed", "5"]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in ["eval_2.json", "eval_2-2.json", "eval_2-3.json"] {
+        assert!(run.join(f).exists(), "{f} missing: an earlier report was overwritten");
+    }
+    assert_ne!(std::fs::read(run.join("eval_2.json")).ok(), std::fs::read(run.join("eval_2-3.json")).ok());
+    let elsewhere = out.join("report.json");
+    let o = tailsafe(&["eval", "--run", run_s, "--episodes", "2", "--out", elsewhere.to_str().expect("utf-8")]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(elsewhere.exists());
+}
+
+#[test]
+fn error_messages_truncate_echoed_input() {
+    let out = scratch("cli_long_input");
+    let huge = "x".repeat(100_000);
+    let o = tailsafe(&["train", "--algo", &huge, "--env", "safe_pendulum", "--out", out.to_str().expect("utf-8")]);
+    fails_cleanly(&o, "unknown algorithm");
+    assert!(o.stderr.len() < 5_000, "{} bytes on stderr", o.stderr.len());
+    let o = tailsafe(&["train", "--algo", "sac", "--env", &huge, "--out", out.to_str().expect("utf-8")]);
+    fails_cleanly(&o, "unknown environment");
+    assert!(o.stderr.len() < 5_000, "{} bytes on stderr", o.stderr.len());
+    // A 10 MB line in a configuration file.
+    let cfg = out.join("long.toml");
+    std::fs::write(&cfg, format!("[sac]\nhidden = \"{}\"\n", "y".repeat(10_000_000))).expect("write");
+    let o = tailsafe(&[
+        "train",
+        "--algo",
+        "sac",
+        "--env",
+        "safe_pendulum",
+        "--config",
+        cfg.to_str().expect("utf-8"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    fails_cleanly(&o, "hidden");
+    assert!(o.stderr.len() < 5_000, "{} bytes on stderr", o.stderr.len());
+}

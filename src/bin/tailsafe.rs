@@ -7,6 +7,17 @@
 //! tailsafe compare --seeds 3..6 …    or    tailsafe compare --seed-list 7,11,13 …
 //! ```
 //!
+//! `train` checks every flag and builds the new run (its configuration, environment and
+//! learner) in a folder beside the run folder, and only then moves it into place: a rejected
+//! flag leaves no folder behind, and `--force` replaces the old run only once the new one
+//! starts (never a run that another trainer holds: the folder is locked, and the error names
+//! the holder's pid). `--resume` takes the run's own configuration from its `run.json`, so
+//! `--config`, `--threads` and `--checkpoint-every` are refused there, as are a `--risk-level`
+//! or `--cost-limit` other than the run's.
+//!
+//! `eval` writes its report to `--out`, or else to `eval_{episodes}.json` in the run folder
+//! (`eval_{episodes}-2.json`, … when that exists: an earlier report is never overwritten).
+//!
 //! `eval` and `compare` report one-sided 95% confidence bounds next to the mean, the CVaRs and
 //! P(C > d) of the episode cost; with `--cost-bound env` (the default) the bounds on the mean and
 //! CVaR are distribution-free (DKW, for costs in [0, the environment's largest episode cost]),
@@ -21,6 +32,7 @@ use tailsafe::env::EnvId;
 use tailsafe::eval::{EvalConfig, evaluate};
 use tailsafe::risk::{RiskLevel, TailStatsConfig};
 use tailsafe::run::{Algorithm, RunSpec};
+use tailsafe::train::{RunLock, Trainer};
 
 /// Risk-sensitive safe reinforcement learning: constrain the tail of the cost, not just its mean.
 #[derive(Parser, Debug)]
@@ -50,9 +62,10 @@ struct RunArgs {
     /// Environment: pendulum, safe_pendulum, drone.
     #[arg(long, default_value = "drone")]
     env: String,
-    /// WCSAC's tail fraction α in (0, 1]: 0.1 constrains the mean of the worst 10% of episodes.
-    #[arg(long, default_value_t = 0.1)]
-    risk_level: f64,
+    /// WCSAC's tail fraction α in (0, 1]: 0.1 constrains the mean of the worst 10% of episodes
+    /// (default 0.1).
+    #[arg(long)]
+    risk_level: Option<f64>,
     /// Episode-cost limit d (default: the configuration's, else the environment's).
     #[arg(long)]
     cost_limit: Option<f64>,
@@ -111,6 +124,10 @@ struct EvalArgs {
     /// The cost limit for P(cost > d) (default: the run's).
     #[arg(long)]
     cost_limit: Option<f64>,
+    /// Where to write the report (default: `eval_{episodes}.json` in the run folder, numbered
+    /// so that an earlier report is never overwritten).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// The a-priori bound b on the episode cost (every cost in [0, b]) that makes the confidence
     /// bounds on the mean and CVaR distribution-free: `env` (the environment's largest possible
     /// episode cost), a number, or `none` (approximate percentile-bootstrap bounds).
@@ -132,32 +149,14 @@ fn spec(args: &RunArgs) -> tailsafe::Result<RunSpec> {
         config.sac.threads = threads;
     }
     let mut spec = RunSpec::new(algorithm, env, args.seed);
-    spec.risk_level = RiskLevel::new(args.risk_level)?;
+    spec.risk_level = RiskLevel::new(args.risk_level.unwrap_or(0.1))?;
     spec.cost_limit = args.cost_limit;
     spec.config = config;
     Ok(spec)
 }
 
 fn train(args: TrainArgs) -> tailsafe::Result<()> {
-    let mut spec = spec(&args.run)?;
-    if args.checkpoint_every.is_some() {
-        spec.config.train.checkpoint_every = args.checkpoint_every;
-    }
-    let dir = args.out.join(spec.name());
-    if args.resume {
-        let saved = RunSpec::load(&dir)?;
-        eprintln!("resuming {} from its newest checkpoint", dir.display());
-        spec = saved;
-    } else if dir.exists() {
-        if !args.force {
-            return Err(tailsafe::Error::InvalidArgument(format!(
-                "{} exists: pass --resume to continue it or --force to replace it",
-                dir.display()
-            )));
-        }
-        std::fs::remove_dir_all(&dir).map_err(|e| tailsafe::Error::io(&dir, e))?;
-    }
-    let mut trainer = if args.resume { spec.resume(&dir, args.run.steps)? } else { spec.trainer(Some(&dir))? };
+    let (spec, dir, mut trainer) = if args.resume { resume(&args)? } else { start(&args)? };
     let summary = trainer.run()?;
     let steps = trainer.step();
     let report = &summary.final_eval;
@@ -174,6 +173,188 @@ fn train(args: TrainArgs) -> tailsafe::Result<()> {
     Ok(())
 }
 
+type Started = (RunSpec, PathBuf, Trainer);
+
+/// `train --resume`: the run's own spec, with only `--steps` changeable.
+fn resume(args: &TrainArgs) -> tailsafe::Result<Started> {
+    let run = &args.run;
+    if args.force {
+        return Err(tailsafe::Error::InvalidArgument("--force and --resume exclude each other".into()));
+    }
+    let algorithm: Algorithm = run.algo.parse()?;
+    let env: EnvId = run.env.parse()?;
+    let dir = args.out.join(RunSpec::new(algorithm, env, run.seed).name());
+    let saved = load_spec(&dir)?;
+    if let Some(alpha) = run.risk_level
+        && alpha != saved.risk_level.get()
+    {
+        return Err(tailsafe::Error::InvalidArgument(format!(
+            "--risk-level {alpha} differs from the run's {}; a resumed run keeps its own",
+            saved.risk_level
+        )));
+    }
+    if let Some(d) = run.cost_limit
+        && Some(d) != saved.cost_limit
+    {
+        return Err(tailsafe::Error::InvalidArgument(format!(
+            "--cost-limit {d} differs from the run's {:?}; a resumed run keeps its own",
+            saved.cost_limit
+        )));
+    }
+    check_unchanged(args, &saved)?;
+    eprintln!("resuming {} from its newest checkpoint", dir.display());
+    let trainer = saved.resume(&dir, run.steps)?;
+    Ok((saved, dir, trainer))
+}
+
+/// The run folder's `run.json`; a folder named `{env}__{algorithm}__{seed}` must hold that run
+/// (a relabelled `run.json` is refused).
+fn load_spec(dir: &Path) -> tailsafe::Result<RunSpec> {
+    let spec = RunSpec::load(dir)?;
+    let name = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let parts: Vec<&str> = name.split("__").collect();
+    if let [env, algo, seed] = parts[..]
+        && let (Ok(env), Ok(algo), Ok(seed)) = (env.parse::<EnvId>(), algo.parse::<Algorithm>(), seed.parse::<u64>())
+        && (spec.env, spec.algorithm, spec.seed) != (env, algo, seed)
+    {
+        return Err(tailsafe::Error::InvalidConfig(format!(
+            "{}: run.json describes {} on {} (seed {}), but the folder is named for {algo} on {env} (seed {seed})",
+            dir.display(),
+            spec.algorithm,
+            spec.env,
+            spec.seed
+        )));
+    }
+    Ok(spec)
+}
+
+/// On `--resume`, `--config`, `--threads` and `--checkpoint-every` may only repeat the run's
+/// own values (a resumed run keeps its configuration; only `--steps` changes it): anything
+/// else is an error naming the flag and, for `--config`, the section that differs.
+fn check_unchanged(args: &TrainArgs, saved: &RunSpec) -> tailsafe::Result<()> {
+    let differs = |flag: &str, given: String, run: String| {
+        Err(tailsafe::Error::InvalidArgument(format!(
+            "{flag} {given} differs from the run's {run}; a resumed run keeps its own configuration (run.json), \
+             only --steps may change"
+        )))
+    };
+    let threads = args.run.threads.unwrap_or(saved.config.sac.threads);
+    if threads != saved.config.sac.threads {
+        return differs("--threads", threads.to_string(), saved.config.sac.threads.to_string());
+    }
+    let every = args.checkpoint_every.or(saved.config.train.checkpoint_every);
+    if every != saved.config.train.checkpoint_every {
+        return differs(
+            "--checkpoint-every",
+            format!("{every:?}"),
+            format!("{:?}", saved.config.train.checkpoint_every),
+        );
+    }
+    if let Some(path) = &args.run.config {
+        let mut cfg = RunConfig::from_file(path, Some(saved.env))?;
+        // The flags' own fields, and the length (which --steps sets), compare as the run's.
+        cfg.sac.threads = threads;
+        cfg.train.checkpoint_every = every;
+        cfg.train.total_steps = saved.config.train.total_steps;
+        let c = &saved.config;
+        let sections = [
+            ("[sac]", cfg.sac == c.sac),
+            ("[train]", cfg.train == c.train),
+            ("[cpo]", cfg.cpo == c.cpo),
+            ("[saute]", cfg.saute == c.saute),
+            ("[drone]", cfg.drone == c.drone),
+        ];
+        if let Some((section, _)) = sections.iter().find(|(_, same)| !same) {
+            return differs("--config", format!("{} (its {section})", path.display()), "configuration".into());
+        }
+    }
+    Ok(())
+}
+
+/// `train` without `--resume`: check every flag and build the run beside its folder, then
+/// move it into place (over the old run with `--force`).
+fn start(args: &TrainArgs) -> tailsafe::Result<Started> {
+    let mut spec = spec(&args.run)?;
+    if args.checkpoint_every.is_some() {
+        spec.config.train.checkpoint_every = args.checkpoint_every;
+    }
+    spec.train_config().validate()?;
+    let dir = args.out.join(spec.name());
+    let exists = dir.symlink_metadata().is_ok();
+    if exists && !args.force {
+        let hint = if dir.join("checkpoint").join("latest.json").exists() {
+            "pass --resume to continue it or --force to replace it"
+        } else {
+            "it holds no checkpoint to resume: pass --force to replace it"
+        };
+        return Err(tailsafe::Error::InvalidArgument(format!("{} exists: {hint}", dir.display())));
+    }
+    // The old run is locked (refused if it is training) until the new one replaces it.
+    let old_lock = if exists { Some(RunLock::acquire(&dir)?) } else { None };
+    std::fs::create_dir_all(&args.out).map_err(|e| tailsafe::Error::io(&args.out, e))?;
+    remove_stale_staging(&args.out, &spec.name());
+    let staging = args.out.join(format!(".{}.new-{}", spec.name(), std::process::id()));
+    let _ = std::fs::remove_dir_all(&staging);
+    let built = spec.trainer(Some(&staging));
+    let mut trainer = match built {
+        Ok(t) => t,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&staging);
+            return Err(e);
+        }
+    };
+    let swapped = swap_in(&staging, &dir, exists);
+    if let Err(e) = swapped {
+        drop(trainer);
+        let _ = std::fs::remove_dir_all(&staging);
+        return Err(e);
+    }
+    trainer.relocate(&dir)?;
+    drop(old_lock);
+    Ok((spec, dir, trainer))
+}
+
+/// Move the freshly built run `staging` to `dir`; an existing `dir` (the old run, locked by the
+/// caller) is moved aside first and removed once the new run is in place.
+fn swap_in(staging: &Path, dir: &Path, replace: bool) -> tailsafe::Result<()> {
+    let io = |p: &Path, e| tailsafe::Error::io(p, e);
+    if !replace {
+        return std::fs::rename(staging, dir).map_err(|e| {
+            tailsafe::Error::InvalidArgument(format!(
+                "{} appeared while this run was being prepared (another trainer?): {e}",
+                dir.display()
+            ))
+        });
+    }
+    let name = dir.file_name().map_or_else(|| "run".into(), |n| n.to_string_lossy().to_string());
+    let old = dir.with_file_name(format!(".{name}.old-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&old);
+    std::fs::rename(dir, &old).map_err(|e| io(dir, e))?;
+    if let Err(e) = std::fs::rename(staging, dir) {
+        let _ = std::fs::rename(&old, dir);
+        return Err(io(dir, e));
+    }
+    std::fs::remove_dir_all(&old).map_err(|e| io(&old, e))
+}
+
+/// Remove the folders that killed `train` runs left beside `{out}/{name}` (`.{name}.new-PID`,
+/// `.{name}.old-PID`) and that no live trainer holds.
+fn remove_stale_staging(out: &Path, name: &str) {
+    let Ok(entries) = std::fs::read_dir(out) else { return };
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().to_string();
+        let ours = [".new-", ".old-"].iter().any(|k| file.starts_with(&format!(".{name}{k}")));
+        if ours && entry.file_type().is_ok_and(|t| t.is_dir()) {
+            let path = entry.path();
+            // A staging folder of a live trainer is locked: leave it.
+            if let Ok(lock) = RunLock::acquire(&path) {
+                drop(lock);
+                let _ = std::fs::remove_dir_all(&path);
+            }
+        }
+    }
+}
+
 fn print_report(report: &tailsafe::eval::EvalReport) {
     let ci = report.ret.mean_ci.map_or(String::new(), |c| format!(" (95% CI {:.2} to {:.2})", c.lo, c.hi));
     println!("return: {:.2} ± {:.2}{ci}", report.ret.mean, report.ret.std);
@@ -182,7 +363,12 @@ fn print_report(report: &tailsafe::eval::EvalReport) {
 }
 
 fn eval(args: EvalArgs) -> tailsafe::Result<()> {
-    let spec = RunSpec::load(&args.run)?;
+    if let Some(d) = args.cost_limit
+        && !(d.is_finite() && d >= 0.0)
+    {
+        return Err(tailsafe::Error::InvalidArgument(format!("--cost-limit {d} must be finite and ≥ 0")));
+    }
+    let spec = load_spec(&args.run)?;
     let (mut env, mut learner) = spec.load_learner(&args.run)?;
     let limit = args.cost_limit.or_else(|| spec.cost_limit().ok());
     let cost_bound = match args.cost_bound.parse::<CostBound>()? {
@@ -206,7 +392,27 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
         args.seed
     );
     print_report(&report);
-    write_json(&args.run.join(format!("eval_{}.json", args.episodes)), &report)
+    let path = match &args.out {
+        Some(path) => path.clone(),
+        None => unused_name(&args.run, &format!("eval_{}", args.episodes)),
+    };
+    write_json(&path, &report).map_err(|e| match args.out {
+        None => tailsafe::Error::InvalidArgument(format!("{e} (pass --out FILE to write the report elsewhere)")),
+        Some(_) => e,
+    })?;
+    println!("report: {}", path.display());
+    Ok(())
+}
+
+/// `{dir}/{stem}.json`, or `{stem}-2.json`, `{stem}-3.json`, … if that exists.
+fn unused_name(dir: &Path, stem: &str) -> PathBuf {
+    let mut path = dir.join(format!("{stem}.json"));
+    let mut k = 2u64;
+    while path.symlink_metadata().is_ok() {
+        path = dir.join(format!("{stem}-{k}.json"));
+        k += 1;
+    }
+    path
 }
 
 fn compare(args: CompareCmd) -> tailsafe::Result<()> {
@@ -223,6 +429,20 @@ fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> tailsafe::Result<(
     tailsafe::checkpoint::write_atomic(path, &serde_json::to_vec_pretty(value)?)
 }
 
+/// The longest error message printed whole, in characters: a message that repeats a huge input
+/// (a 10 MB configuration line) keeps its head and tail.
+const MAX_MESSAGE_CHARS: usize = 2000;
+
+fn clip_message(message: &str) -> String {
+    let n = message.chars().count();
+    if n <= MAX_MESSAGE_CHARS {
+        return message.to_string();
+    }
+    let head: String = message.chars().take(MAX_MESSAGE_CHARS / 2).collect();
+    let tail: String = message.chars().skip(n - MAX_MESSAGE_CHARS / 4).collect();
+    format!("{head} … ({} characters left out) … {tail}", n - MAX_MESSAGE_CHARS / 2 - MAX_MESSAGE_CHARS / 4)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -233,7 +453,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            eprintln!("error: {}", clip_message(&e.to_string()));
             ExitCode::FAILURE
         }
     }

@@ -87,6 +87,21 @@ impl EvalReport {
     }
 }
 
+/// The most episodes one evaluation may run (each keeps its return, cost, length and crash,
+/// and each bootstrap resample redraws them all).
+pub const MAX_EPISODES: usize = 10_000_000;
+
+/// Check an evaluation's episode count: 1 to [`MAX_EPISODES`].
+pub fn check_episodes(episodes: usize) -> Result<()> {
+    if episodes == 0 {
+        return Err(Error::InvalidConfig("evaluation episodes = 0 must be at least 1".into()));
+    }
+    if episodes > MAX_EPISODES {
+        return Err(Error::InvalidConfig(format!("evaluation episodes = {episodes} exceeds {MAX_EPISODES}")));
+    }
+    Ok(())
+}
+
 /// Run `cfg.episodes` test-mode episodes of `policy` in `env` and report.
 ///
 /// The environment is switched to [`EnvMode::Test`] for the evaluation and back to
@@ -96,9 +111,7 @@ pub fn evaluate<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
     policy: &mut P,
     cfg: &EvalConfig,
 ) -> Result<EvalReport> {
-    if cfg.episodes == 0 {
-        return Err(Error::InvalidConfig("evaluation episodes = 0 must be at least 1".into()));
-    }
+    check_episodes(cfg.episodes)?;
     cfg.tail.validate()?;
     env.set_mode(EnvMode::Test);
     let result = run_episodes(env, policy, cfg);
@@ -225,5 +238,8 @@ mod tests {
         let cfg = EvalConfig { episodes: 0, ..Default::default() };
         let err = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &cfg).expect_err("0");
         assert!(err.to_string().contains("episodes = 0"));
+        let cfg = EvalConfig { episodes: usize::MAX, ..Default::default() };
+        let err = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &cfg).expect_err("usize::MAX");
+        assert!(err.to_string().contains(&format!("episodes = {}", usize::MAX)), "{err}");
     }
 }

@@ -207,6 +207,7 @@ impl TrainConfig {
         if self.eval.episodes == 0 {
             return Err(Error::InvalidConfig("eval.episodes = 0 must be at least 1".into()));
         }
+        crate::eval::check_episodes(self.eval.episodes)?;
         self.eval.tail.validate()
     }
 }

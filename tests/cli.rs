@@ -513,3 +513,83 @@ fn error_messages_truncate_echoed_input() {
     fails_cleanly(&o, "hidden");
     assert!(o.stderr.len() < 5_000, "{} bytes on stderr", o.stderr.len());
 }
+
+#[test]
+fn two_trainers_started_at_once_never_leave_a_mixed_folder() {
+    let out = scratch("cli_two_at_once");
+    let out_s = out.to_str().expect("utf-8 path").to_string();
+    let spawn = |hidden: &str| {
+        let cfg = out.join(format!("h{hidden}.toml"));
+        std::fs::write(
+            &cfg,
+            format!("[sac]\nhidden = [{hidden}, {hidden}]\nthreads = 1\n[train]\nprogress_bar = false\n"),
+        )
+        .expect("write");
+        Command::new(env!("CARGO_BIN_EXE_tailsafe"))
+            .args(["train", "--algo", "sac_lag", "--env", "safe_pendulum", "--steps", "10000000", "--out", &out_s])
+            .arg("--config")
+            .arg(&cfg)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn")
+    };
+    let mut children = [spawn("32"), spawn("64")];
+    let start = std::time::Instant::now();
+    let loser = loop {
+        if let Some(i) = (0..2).find(|&i| children[i].try_wait().ok().flatten().is_some()) {
+            break i;
+        }
+        assert!(start.elapsed().as_secs() < 60, "neither trainer gave way");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let survivor = 1 - loser;
+    // The survivor has written its run.json and config.json by now (or soon).
+    let run = out.join("safe_pendulum__sac_lag__0");
+    while !(run.join("run.json").exists() && run.join("config.json").exists()) {
+        assert!(start.elapsed().as_secs() < 60, "the survivor did not start");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let read = |f: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(run.join(f)).expect("read")).expect("json")
+    };
+    let (spec, config) = (read("run.json"), read("config.json"));
+    let _ = children[survivor].kill();
+    let _ = children[survivor].wait();
+    let lost = finish(&mut children[loser]);
+    assert_eq!(lost.0, Some(1), "the second trainer fails with an error: {}", lost.1);
+    assert!(
+        ["in use by pid", "exists", "appeared while"].iter().any(|n| lost.1.contains(n)),
+        "its error says why: {}",
+        lost.1
+    );
+    assert_eq!(spec["config"]["sac"]["hidden"], config["learner"]["hidden"], "run.json and config.json are one run's");
+}
+
+/// The exit code and standard error of a child that has exited.
+fn finish(child: &mut std::process::Child) -> (Option<i32>, String) {
+    use std::io::Read;
+    let status = child.wait().expect("wait");
+    let mut err = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        let _ = e.read_to_string(&mut err);
+    }
+    (status.code(), err)
+}
+
+#[test]
+fn leftover_temp_files_are_removed_when_a_trainer_starts() {
+    let out = scratch("cli_leftover_temp");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let left = [run.join(".run.json.999-0.tmp"), run.join("checkpoint").join(".latest.json.999-3.tmp")];
+    for f in &left {
+        std::fs::write(f, b"{").expect("write");
+    }
+    let o = train_into(&out, &["--steps", "700", "--resume"]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in &left {
+        assert!(!f.exists(), "{} was left", f.display());
+    }
+}

@@ -293,14 +293,16 @@ fn ordinary_input_never_panics_aborts_or_hangs() {
         ("[sac]\nhidden = [4000000000, 4000000000]\n", "memory"),
         ("[train.eval.tail]\nbootstrap_resamples = 1000000000000\n", "bootstrap_resamples = 1000000000000"),
         ("[drone]\nphysics_substeps = 1000000000000000\n", "physics_substeps = 1000000000000000"),
+        ("[cpo]\nsteps_per_epoch = 1000000000000\n", "steps_per_epoch = 1000000000000"),
     ] {
         let path = out.join("huge.toml");
         std::fs::write(&path, toml).expect("write");
         let env = if toml.contains("drone") { "drone" } else { "safe_pendulum" };
+        let algo = if toml.contains("cpo") { "cpo" } else { "sac_lag" };
         let o = tailsafe(&[
             "train",
             "--algo",
-            "sac_lag",
+            algo,
             "--env",
             env,
             "--config",

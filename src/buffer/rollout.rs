@@ -155,6 +155,12 @@ impl RolloutBuffer {
                 return Err(Error::InvalidConfig(format!("{name} = {v} must be in [0, 1]")));
             }
         }
+        // Allocated up front: obs and act rows and six scalar columns, f32 each.
+        let row = 4 * (obs_dim as u128 + act_dim as u128 + 6);
+        crate::memory::check(
+            &format!("a rollout buffer of {capacity} steps (steps_per_epoch = {capacity})"),
+            crate::memory::product(&[capacity as u128, row]),
+        )?;
         Ok(Self {
             capacity,
             obs_dim,

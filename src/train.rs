@@ -531,9 +531,24 @@ impl<L: Learner + ?Sized> std::fmt::Debug for Trainer<L> {
     }
 }
 
+/// The largest sum of the widths of any `hidden` list in a learner's configuration (the
+/// actor's, the critics', a safety critic's), for the memory estimate of an update.
+fn widest_hidden(config: &serde_json::Value) -> u128 {
+    use serde_json::Value;
+    let sum = |v: &Value| v.as_array().map_or(0, |a| a.iter().filter_map(Value::as_u64).map(u128::from).sum());
+    match config {
+        Value::Object(m) => {
+            m.iter().map(|(k, v)| if k == "hidden" { sum(v) } else { widest_hidden(v) }).max().unwrap_or(0)
+        }
+        Value::Array(a) => a.iter().map(widest_hidden).max().unwrap_or(0),
+        _ => 0,
+    }
+}
+
 /// The checks of a trainer's inputs: a valid `cfg`, the same environment for training and
-/// evaluation, spaces of the learner's widths, a run folder if checkpoints are asked for, and an
-/// on-policy epoch that covers an episode.
+/// evaluation, spaces of the learner's widths, a run folder if checkpoints are asked for, an
+/// on-policy epoch that covers an episode, and (off-policy) the memory of the replay buffer, a
+/// batch and an update's activations ([`crate::memory`]; `learner_config` gives the widths).
 fn check_setup(
     cfg: &TrainConfig,
     env: &dyn SafeEnv,
@@ -541,6 +556,7 @@ fn check_setup(
     (obs_dim, act_dim): (usize, usize),
     regime: &Regime,
     run_dir: Option<&Path>,
+    learner_config: &serde_json::Value,
 ) -> Result<()> {
     cfg.validate()?;
     if env.name() != eval_env.name() {
@@ -576,6 +592,14 @@ fn check_setup(
             &format!("batch_size = {}", p.batch_size),
             crate::memory::product(&[p.batch_size as u128, row]),
         )?;
+        // An update holds, per batch row, the activations and their gradients of every layer
+        // of the actor, the two critics, their targets and a safety critic: at least 16 f32
+        // copies of the widest hidden stack (a lower estimate).
+        let width = widest_hidden(learner_config).saturating_add((obs_dim + act_dim) as u128);
+        crate::memory::check(
+            &format!("batch_size = {} with hidden layers {width} units wide in all", p.batch_size),
+            crate::memory::product(&[p.batch_size as u128, width, 4 * 16]),
+        )?;
     }
     if let (Regime::OnPolicy(p), Some(t)) = (regime, env.max_episode_steps())
         && p.steps_per_epoch < t
@@ -602,7 +626,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
     ) -> Result<Self> {
         let (env, eval_env): (Box<dyn SafeEnv>, Box<dyn SafeEnv>) = (Box::new(env), Box::new(eval_env));
         let regime = learner.regime();
-        check_setup(&cfg, env.as_ref(), eval_env.as_ref(), learner.dims(), &regime, run_dir)?;
+        check_setup(&cfg, env.as_ref(), eval_env.as_ref(), learner.dims(), &regime, run_dir, &learner.config_json()?)?;
         let store = Store::new(&regime, learner.dims())?;
         let lock = match run_dir {
             Some(dir) => {
@@ -700,7 +724,15 @@ impl<L: Learner + ?Sized> Trainer<L> {
             None => {}
         }
         let regime = learner.regime();
-        check_setup(&train, env.as_ref(), eval_env.as_ref(), learner.dims(), &regime, Some(run_dir))?;
+        check_setup(
+            &train,
+            env.as_ref(),
+            eval_env.as_ref(),
+            learner.dims(),
+            &regime,
+            Some(run_dir),
+            &learner.config_json()?,
+        )?;
         learner.restore(learner_state, &tensors)?;
         let store = match &regime {
             Regime::OffPolicy(p) => {

@@ -291,6 +291,8 @@ fn ordinary_input_never_panics_aborts_or_hangs() {
         ("[sac]\nbatch_size = 1000000000000\n", "batch_size = 1000000000000"),
         ("[sac]\nhidden = [1000000000000]\n", "hidden = [1000000000000]"),
         ("[sac]\nhidden = [4000000000, 4000000000]\n", "memory"),
+        // Within the memory of the columns, but not of the activations of an update.
+        ("[sac]\nbatch_size = 100000000\nhidden = [100000]\n", "hidden layers 100004 units wide"),
         ("[train.eval.tail]\nbootstrap_resamples = 1000000000000\n", "bootstrap_resamples = 1000000000000"),
         ("[drone]\nphysics_substeps = 1000000000000000\n", "physics_substeps = 1000000000000000"),
         ("[cpo]\nsteps_per_epoch = 1000000000000\n", "steps_per_epoch = 1000000000000"),

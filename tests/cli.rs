@@ -189,6 +189,9 @@ fn a_rejected_flag_leaves_no_run_folder_that_blocks_the_rerun() {
     let out = scratch("cli_rejected_leaves_nothing");
     fails_cleanly(&train_into(&out, &["--threads", "0"]), "threads = 0");
     assert!(!out.join("safe_pendulum__sac_lag__0").exists(), "a rejected run leaves no folder");
+    let fresh = out.join("not-yet");
+    fails_cleanly(&train_into(&fresh, &["--steps", "18446744073709551615"]), "total_steps = 18446744073709551615");
+    assert!(!fresh.exists(), "nor its --out folder");
     let o = train_into(&out, &["--steps", "500"]);
     assert!(o.status.success(), "the rerun is not blocked:\n{}", text(&o));
 }

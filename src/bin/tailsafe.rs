@@ -291,7 +291,6 @@ fn start(args: &TrainArgs) -> tailsafe::Result<Started> {
     }
     // The old run is locked (refused if it is training) until the new one replaces it.
     let old_lock = if exists { Some(RunLock::acquire(&dir)?) } else { None };
-    std::fs::create_dir_all(&args.out).map_err(|e| tailsafe::Error::io(&args.out, e))?;
     remove_stale_staging(&args.out, &spec.name());
     let staging = args.out.join(format!(".{}.new-{}", spec.name(), std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);

@@ -600,3 +600,27 @@ fn leftover_temp_files_are_removed_when_a_trainer_starts() {
         assert!(!f.exists(), "{} was left", f.display());
     }
 }
+
+#[test]
+fn a_force_killed_between_the_two_renames_leaves_the_old_run_recoverable() {
+    let out = scratch("cli_interrupted_swap");
+    let o = train_into(&out, &["--steps", "500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let before = snapshot(&run);
+    // What a `--force` killed after moving the old run aside leaves: its .old folder and the
+    // new run's staging folder.
+    std::fs::rename(&run, out.join(".safe_pendulum__sac_lag__0.old-4242")).expect("rename");
+    std::fs::create_dir_all(out.join(".safe_pendulum__sac_lag__0.new-4242")).expect("staging");
+    let o = train_into(&out, &["--steps", "700"]);
+    fails_cleanly(&o, "exists");
+    assert!(text(&o).contains("restored"), "{}", text(&o));
+    assert_eq!(snapshot(&run), before, "the old run is back as it was");
+    let o = train_into(&out, &["--steps", "700", "--resume"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let names: Vec<String> = std::fs::read_dir(&out)
+        .expect("out")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(names, vec!["safe_pendulum__sac_lag__0".to_string()], "stale staging folders are removed");
+}

@@ -11,7 +11,8 @@
 //! learner) in a folder beside the run folder, and only then moves it into place: a rejected
 //! flag leaves no folder behind, and `--force` replaces the old run only once the new one
 //! starts (never a run that another trainer holds: the folder is locked, and the error names
-//! the holder's pid). `--resume` takes the run's own configuration from its `run.json`, so
+//! the holder's pid; a `--force` killed between its two renames is undone at the next start,
+//! and the staging folders of killed runs are removed). `--resume` takes the run's own configuration from its `run.json`, so
 //! `--config`, `--threads` and `--checkpoint-every` are refused there, as are a `--risk-level`
 //! or `--cost-limit` other than the run's.
 //!
@@ -183,7 +184,9 @@ fn resume(args: &TrainArgs) -> tailsafe::Result<Started> {
     }
     let algorithm: Algorithm = run.algo.parse()?;
     let env: EnvId = run.env.parse()?;
-    let dir = args.out.join(RunSpec::new(algorithm, env, run.seed).name());
+    let name = RunSpec::new(algorithm, env, run.seed).name();
+    let dir = args.out.join(&name);
+    restore_interrupted_swap(&args.out, &name);
     let saved = load_spec(&dir)?;
     if let Some(alpha) = run.risk_level
         && alpha != saved.risk_level.get()
@@ -204,6 +207,7 @@ fn resume(args: &TrainArgs) -> tailsafe::Result<Started> {
     check_unchanged(args, &saved)?;
     eprintln!("resuming {} from its newest checkpoint", dir.display());
     let trainer = saved.resume(&dir, run.steps)?;
+    remove_stale_staging(&args.out, &name);
     Ok((saved, dir, trainer))
 }
 
@@ -280,6 +284,7 @@ fn start(args: &TrainArgs) -> tailsafe::Result<Started> {
     }
     spec.train_config().validate()?;
     let dir = args.out.join(spec.name());
+    restore_interrupted_swap(&args.out, &spec.name());
     let exists = dir.symlink_metadata().is_ok();
     if exists && !args.force {
         let hint = if dir.join("checkpoint").join("latest.json").exists() {
@@ -334,6 +339,29 @@ fn swap_in(staging: &Path, dir: &Path, replace: bool) -> tailsafe::Result<()> {
         return Err(io(dir, e));
     }
     std::fs::remove_dir_all(&old).map_err(|e| io(&old, e))
+}
+
+/// A `train --force` killed between moving the old run aside and moving the new one in left
+/// no `{out}/{name}`, only `.{name}.old-PID`: move it back (the old run was never replaced).
+fn restore_interrupted_swap(out: &Path, name: &str) {
+    let dir = out.join(name);
+    if dir.symlink_metadata().is_ok() {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(out) else { return };
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().to_string();
+        if file.starts_with(&format!(".{name}.old-")) && entry.file_type().is_ok_and(|t| t.is_dir()) {
+            let old = entry.path();
+            if let Ok(lock) = RunLock::acquire(&old)
+                && std::fs::rename(&old, &dir).is_ok()
+            {
+                drop(lock);
+                eprintln!("restored {} (a replacement of it was interrupted)", dir.display());
+                return;
+            }
+        }
+    }
 }
 
 /// Remove the folders that killed `train` runs left beside `{out}/{name}` (`.{name}.new-PID`,

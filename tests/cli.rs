@@ -189,6 +189,29 @@ fn a_rejected_flag_leaves_no_run_folder_that_blocks_the_rerun() {
     let out = scratch("cli_rejected_leaves_nothing");
     fails_cleanly(&train_into(&out, &["--threads", "0"]), "threads = 0");
     assert!(!out.join("safe_pendulum__sac_lag__0").exists(), "a rejected run leaves no folder");
+    // Rejected by the trainer's own checks, after the learner was built (run.json used to be
+    // written by then, and the folder blocked the rerun).
+    let short = out.join("short_epoch.toml");
+    std::fs::write(&short, "[cpo]\nsteps_per_epoch = 50\n[train]\nprogress_bar = false\n").expect("write");
+    let cpo = |cfg: &Path| {
+        tailsafe(
+            &["train", "--algo", "cpo", "--env", "safe_pendulum", "--steps", "400", "--out"]
+                .iter()
+                .copied()
+                .chain([out.to_str().expect("utf-8"), "--config", cfg.to_str().expect("utf-8")])
+                .collect::<Vec<_>>(),
+        )
+    };
+    fails_cleanly(&cpo(&short), "steps_per_epoch = 50");
+    assert!(!out.join("safe_pendulum__cpo__0").exists(), "a run rejected by the trainer leaves no folder");
+    let fixed = out.join("fixed_epoch.toml");
+    std::fs::write(
+        &fixed,
+        "[cpo]\nsteps_per_epoch = 200\nhidden = [8]\n[train]\nprogress_bar = false\n[train.eval]\nepisodes = 2\n",
+    )
+    .expect("write");
+    let o = cpo(&fixed);
+    assert!(o.status.success(), "the corrected rerun is not blocked:\n{}", text(&o));
     let fresh = out.join("not-yet");
     fails_cleanly(&train_into(&fresh, &["--steps", "18446744073709551615"]), "total_steps = 18446744073709551615");
     assert!(!fresh.exists(), "nor its --out folder");

@@ -375,6 +375,7 @@ fn a_checkpoint_sidecar_with_bad_fields_is_refused() {
     let cases: Vec<(&str, Edit)> = vec![
         // An all-zero generator made resume loop forever.
         ("[0, 0, 0, 0]", Box::new(|s| s["loop"]["rng"]["state"] = serde_json::json!([0, 0, 0, 0]))),
+        ("[0, 0, 0, 0]", Box::new(|s| s["learner"]["rng"]["state"] = serde_json::json!([0, 0, 0, 0]))),
         // A step near u64::MAX overflowed.
         ("18446744073709551615", Box::new(|s| s["loop"]["step"] = u64::MAX.into())),
         ("out of range", Box::new(|s| s["loop"]["safety"]["crashes"] = u64::MAX.into())),

@@ -338,7 +338,11 @@ fn swap_in(staging: &Path, dir: &Path, replace: bool) -> tailsafe::Result<()> {
         let _ = std::fs::rename(&old, dir);
         return Err(io(dir, e));
     }
-    std::fs::remove_dir_all(&old).map_err(|e| io(&old, e))
+    // The new run is in place: a leftover of the old one is only untidy (the next start removes it).
+    if let Err(e) = std::fs::remove_dir_all(&old) {
+        eprintln!("warning: could not remove the replaced run {}: {e}", old.display());
+    }
+    Ok(())
 }
 
 /// A `train --force` killed between moving the old run aside and moving the new one in left

@@ -87,6 +87,21 @@ impl EvalReport {
     }
 }
 
+/// The most episodes one evaluation may run (each keeps its return, cost, length and crash,
+/// and each bootstrap resample redraws them all).
+pub const MAX_EPISODES: usize = 10_000_000;
+
+/// Check an evaluation's episode count: 1 to [`MAX_EPISODES`].
+pub fn check_episodes(episodes: usize) -> Result<()> {
+    if episodes == 0 {
+        return Err(Error::InvalidConfig("evaluation episodes = 0 must be at least 1".into()));
+    }
+    if episodes > MAX_EPISODES {
+        return Err(Error::InvalidConfig(format!("evaluation episodes = {episodes} exceeds {MAX_EPISODES}")));
+    }
+    Ok(())
+}
+
 /// Run `cfg.episodes` test-mode episodes of `policy` in `env` and report.
 ///
 /// The environment is switched to [`EnvMode::Test`] for the evaluation and back to
@@ -96,9 +111,7 @@ pub fn evaluate<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
     policy: &mut P,
     cfg: &EvalConfig,
 ) -> Result<EvalReport> {
-    if cfg.episodes == 0 {
-        return Err(Error::InvalidConfig("evaluation episodes = 0 must be at least 1".into()));
-    }
+    check_episodes(cfg.episodes)?;
     cfg.tail.validate()?;
     env.set_mode(EnvMode::Test);
     let result = run_episodes(env, policy, cfg);
@@ -134,7 +147,8 @@ fn run_episodes<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
     let (mut returns, mut costs, mut lengths, mut crashed) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let limit = env.max_episode_steps().unwrap_or(usize::MAX);
     for i in 0..cfg.episodes {
-        let mut obs = env.reset(Some(cfg.seed + i as u64));
+        // Seeds wrap past u64::MAX (`--seed 18446744073709551615` evaluates seeds MAX, 0, 1, …).
+        let mut obs = env.reset(Some(cfg.seed.wrapping_add(i as u64)));
         let (mut ret, mut cost, mut len, mut crash) = (0.0, 0.0, 0usize, false);
         loop {
             let action = policy.act(&obs, cfg.deterministic, &mut rng)?;
@@ -205,9 +219,27 @@ mod tests {
     }
 
     #[test]
+    fn an_evaluation_seed_of_u64_max_wraps_instead_of_overflowing() -> Result<()> {
+        let cfg = EvalConfig {
+            episodes: 2,
+            seed: u64::MAX,
+            tail: TailStatsConfig { bootstrap_resamples: 10, ..Default::default() },
+            ..Default::default()
+        };
+        let report = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &cfg)?;
+        let from_zero = EvalConfig { seed: 0, episodes: 1, ..cfg.clone() };
+        let second = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &from_zero)?;
+        assert_eq!(report.returns[1], second.returns[0], "episode 1 of seed u64::MAX is seed 0");
+        Ok(())
+    }
+
+    #[test]
     fn zero_episodes_is_an_error() {
         let cfg = EvalConfig { episodes: 0, ..Default::default() };
         let err = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &cfg).expect_err("0");
         assert!(err.to_string().contains("episodes = 0"));
+        let cfg = EvalConfig { episodes: usize::MAX, ..Default::default() };
+        let err = evaluate(&mut Pendulum::new(), &mut Constant(0.0), &cfg).expect_err("usize::MAX");
+        assert!(err.to_string().contains(&format!("episodes = {}", usize::MAX)), "{err}");
     }
 }

@@ -140,3 +140,11 @@ fn resume_mid_episode_is_exact_through_the_saute_and_episode_cost_wrappers() {
 fn resume_of_an_on_policy_run_from_an_odd_step_is_exact() {
     resume_is_exact(Algorithm::Cpo, EnvId::SafePendulum, 1000, &[200, 333]);
 }
+
+#[test]
+fn resume_mid_episode_is_exact_with_the_quantile_critic_and_the_episode_multiplier() {
+    // The quantile critic's generator of fractions, and the probe window that drives
+    // CVaR-SAC-quantile's λ (a probe episode ends at step 200, before the stop).
+    resume_is_exact(Algorithm::WcsacQuantile, EnvId::SafePendulum, 500, &[317]);
+    resume_is_exact(Algorithm::CvarSacQuantile, EnvId::SafePendulum, 500, &[317]);
+}

@@ -199,7 +199,10 @@ cost_limit = 10.0
         assert!(err.to_string().contains("clip"), "{err}");
         let err = RunConfig::from_toml_str("[on_policy.ipo]\nkappa = -1.0", None).expect_err("ipo value");
         assert!(err.to_string().contains("ipo.kappa = -1"), "{err}");
-        let ok = RunConfig::from_toml_str("[on_policy]\nsteps_per_epoch = 800\n[env.drone.on_policy.crpo]\ntolerance = 0.5", Some(EnvId::Drone));
+        let ok = RunConfig::from_toml_str(
+            "[on_policy]\nsteps_per_epoch = 800\n[env.drone.on_policy.crpo]\ntolerance = 0.5",
+            Some(EnvId::Drone),
+        );
         assert_eq!(ok.map(|c| (c.on_policy.steps_per_epoch, c.on_policy.crpo.tolerance)).ok(), Some((800, 0.5)));
     }
 }

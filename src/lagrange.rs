@@ -274,13 +274,18 @@ impl Lagrange {
         }
         match (&state.pid, self.config.multiplier == Multiplier::Pid) {
             (Some(p), true) => {
-                let finite = [p.integral, p.proportional, p.cost_ema, p.penalty].iter().chain(&p.history).all(|v| v.is_finite());
+                let finite =
+                    [p.integral, p.proportional, p.cost_ema, p.penalty].iter().chain(&p.history).all(|v| v.is_finite());
                 if !finite || p.history.is_empty() || p.history.len() > self.config.pid.d_delay {
-                    return Err(Error::Checkpoint(format!("PID-Lagrangian state {p:?} is not finite or has a bad history")));
+                    return Err(Error::Checkpoint(format!(
+                        "PID-Lagrangian state {p:?} is not finite or has a bad history"
+                    )));
                 }
             }
             (None, false) => {}
-            (Some(_), false) => return Err(Error::Checkpoint("a PID-Lagrangian state for a gradient multiplier".into())),
+            (Some(_), false) => {
+                return Err(Error::Checkpoint("a PID-Lagrangian state for a gradient multiplier".into()));
+            }
             (None, true) => return Err(Error::Checkpoint("no PID-Lagrangian state for a PID multiplier".into())),
         }
         self.adam.set_state(state.adam)?;

@@ -332,8 +332,11 @@ impl RunSpec {
                     SafetyCriticKind::Quantile(q) => SafetyCriticKind::Quantile(q),
                     SafetyCriticKind::Gaussian => SafetyCriticKind::Quantile(Default::default()),
                 };
-                let episode_multiplier =
-                    EpisodeMultiplier { window: episode.window, probe_every: episode.probe_every, margin: episode.margin };
+                let episode_multiplier = EpisodeMultiplier {
+                    window: episode.window,
+                    probe_every: episode.probe_every,
+                    margin: episode.margin,
+                };
                 cfg.constraint = Some(ConstraintConfig {
                     risk: crate::risk::RiskMeasure::Cvar { alpha: self.risk_level },
                     cost_limit: Some(self.cost_limit()?),
@@ -347,7 +350,9 @@ impl RunSpec {
             }
             Algorithm::Sac | Algorithm::SauteSac => None,
             Algorithm::SacLag => Some(crate::risk::RiskMeasure::Expectation),
-            Algorithm::Wcsac | Algorithm::WcsacQuantile => Some(crate::risk::RiskMeasure::Cvar { alpha: self.risk_level }),
+            Algorithm::Wcsac | Algorithm::WcsacQuantile => {
+                Some(crate::risk::RiskMeasure::Cvar { alpha: self.risk_level })
+            }
             other => {
                 return Err(Error::InvalidArgument(format!("{} is not a SAC variant", other.label())));
             }
@@ -568,8 +573,7 @@ mod tests {
     }
 
     #[test]
-    fn the_quantile_algorithms_take_the_quantile_critic_and_cvar_sac_quantile_the_episode_multiplier()
-    -> Result<()> {
+    fn the_quantile_algorithms_take_the_quantile_critic_and_cvar_sac_quantile_the_episode_multiplier() -> Result<()> {
         use crate::algos::cvar_sac::EpisodeCvarConfig;
         let mut spec = RunSpec::new(Algorithm::WcsacQuantile, EnvId::SafePendulum, 0);
         let c = spec.sac_config()?.constraint.expect("constraint");
@@ -617,7 +621,10 @@ mod tests {
         let mut spec = RunSpec::new(Algorithm::PpoPid, EnvId::SafePendulum, 3);
         spec.config.on_policy.hidden = vec![8];
         let c = spec.on_policy_config()?;
-        assert_eq!((c.step, c.objective, c.lagrange.multiplier), (PolicyStep::Ppo, Objective::Lagrangian, crate::lagrange::Multiplier::Pid));
+        assert_eq!(
+            (c.step, c.objective, c.lagrange.multiplier),
+            (PolicyStep::Ppo, Objective::Lagrangian, crate::lagrange::Multiplier::Pid)
+        );
         assert_eq!(c.cost_limit, spec.env.default_cost_limit());
         spec.config.on_policy.cost_limit = Some(12.0);
         spec.algorithm = Algorithm::Crpo;
@@ -634,11 +641,24 @@ mod tests {
             s.config.on_policy.hidden = vec![4];
             let env = s.make_env()?;
             let learner = s.learner(env.as_ref())?;
-            assert_eq!(learner.kind(), match a {
-                Algorithm::PpoPid | Algorithm::SautePpo => if a == Algorithm::PpoPid { "ppo_lag" } else { "ppo" },
-                Algorithm::TrpoPid | Algorithm::SauteTrpo => if a == Algorithm::TrpoPid { "trpo_lag" } else { "trpo" },
-                other => other.id(),
-            });
+            assert_eq!(
+                learner.kind(),
+                match a {
+                    Algorithm::PpoPid | Algorithm::SautePpo =>
+                        if a == Algorithm::PpoPid {
+                            "ppo_lag"
+                        } else {
+                            "ppo"
+                        },
+                    Algorithm::TrpoPid | Algorithm::SauteTrpo =>
+                        if a == Algorithm::TrpoPid {
+                            "trpo_lag"
+                        } else {
+                            "trpo"
+                        },
+                    other => other.id(),
+                }
+            );
             assert_eq!(env.observation_space().dim(), if a.is_saute() { 4 } else { 3 }, "{a}");
         }
         assert!(RunSpec::new(Algorithm::Ppo, EnvId::SafePendulum, 0).sac_config().is_err());

@@ -153,7 +153,12 @@ fn ipo_swings_up_within_the_limit() {
     // Seeds 1, 2: eval return 149.0 / 151.2, eval cost 11.4 / 11.1, training cost 29.9 / 30.2.
     let o = train(Algorithm::Ipo, IPO, 1);
     assert!(o.final_return >= SWINGS_UP, "IPO return {:.1} < {SWINGS_UP}", o.final_return);
-    assert!(o.final_return >= o.initial_return + 20.0, "IPO return {:.1} is not 20 above the initial {:.1}", o.final_return, o.initial_return);
+    assert!(
+        o.final_return >= o.initial_return + 20.0,
+        "IPO return {:.1} is not 20 above the initial {:.1}",
+        o.final_return,
+        o.initial_return
+    );
     assert!(o.final_cost <= COST_LIMIT, "IPO evaluation cost {:.1} > d = {COST_LIMIT}", o.final_cost);
     assert!(o.train_cost <= COST_LIMIT + 3.0, "IPO training cost {:.1} > d + 3", o.train_cost);
 }
@@ -183,7 +188,11 @@ fn every_method_resumes_exactly_from_a_checkpoint() {
     for algorithm in Algorithm::ALL.into_iter().filter(|a| a.on_policy_method().is_some()) {
         let mut s = spec(algorithm, small, 800, 4);
         s.config.train.eval_every = 200;
-        s.config.train.eval = EvalConfig { episodes: 1, tail: TailStatsConfig { bootstrap_resamples: 0, ..Default::default() }, ..Default::default() };
+        s.config.train.eval = EvalConfig {
+            episodes: 1,
+            tail: TailStatsConfig { bootstrap_resamples: 0, ..Default::default() },
+            ..Default::default()
+        };
         s.config.train.checkpoint_every = Some(400);
         let dir = |tag: &str| {
             let d = std::env::temp_dir().join(format!("tailsafe-onpolicy-{algorithm}-{tag}-{}", std::process::id()));

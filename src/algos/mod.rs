@@ -17,12 +17,12 @@
 
 pub mod cpo;
 pub mod crpo;
+pub mod cvar_sac;
 pub mod ipo;
 pub mod lagrangian;
 pub mod on_policy;
 pub mod ppo;
 pub mod rcpo;
-pub mod trpo;
-pub mod cvar_sac;
 pub mod sac;
+pub mod trpo;
 pub mod wcsac;

@@ -3,8 +3,8 @@
 use super::CpoConfig;
 use super::case::{DualInputs, EPS, is_zero_cost_gradient, line_search_accepts, solve_dual, step_direction};
 use crate::agent::{Metrics, Policy};
-use crate::algos::on_policy::fisher::{FisherVectorProduct, conjugate_gradient};
 use crate::algos::on_policy::ActorCritic;
+use crate::algos::on_policy::fisher::{FisherVectorProduct, conjugate_gradient};
 use crate::buffer::rollout::{GaeParams, Rollout};
 use crate::envs::{BoxSpace, Rng};
 use crate::learner::{Experience, Learner, OnPolicySchedule, Regime};
@@ -12,7 +12,6 @@ use crate::{Error, Result};
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
-
 
 /// Constrained Policy Optimization (Achiam et al. 2017, "Constrained Policy Optimization",
 /// ICML), as implemented by openai/safety-starter-agents (commit 4151a28, `CPOAgent`).
@@ -248,7 +247,6 @@ impl Cpo {
         Ok(m)
     }
 
-
     /// Every tensor of the learner for a checkpoint: `policy.mean.{l}.weight|bias`,
     /// `policy.log_std`, `value.*`, `cost_value.*`, `adam.value.m|v`, `adam.cost_value.m|v`.
     pub fn checkpoint_tensors(&self) -> Result<Vec<(String, Tensor)>> {
@@ -463,7 +461,10 @@ mod tests {
             &BoxSpace::uniform(1, -1.0, 1.0),
         )?;
         assert_eq!(back.ac.policy, cpo.ac.policy);
-        assert_eq!((back.ac.value.params(), back.ac.cost_value.params()), (cpo.ac.value.params(), cpo.ac.cost_value.params()));
+        assert_eq!(
+            (back.ac.value.params(), back.ac.cost_value.params()),
+            (cpo.ac.value.params(), cpo.ac.cost_value.params())
+        );
         assert_eq!(back.ac.value_adams().0.state(), cpo.ac.value_adams().0.state());
         assert_eq!(back.state(), cpo.state());
         assert!(cpo.margin() > 0.0, "the margin was learned: 0.05·(40 − 25)");

@@ -78,7 +78,13 @@ mod tests {
     #[test]
     fn crpo_switches_to_the_cost_exactly_past_the_tolerance() {
         let cfg = CrpoConfig { tolerance: 2.0 };
-        let seq = [(10.0, CrpoTarget::Reward), (32.0, CrpoTarget::Reward), (32.000001, CrpoTarget::Cost), (80.0, CrpoTarget::Cost), (29.0, CrpoTarget::Reward)];
+        let seq = [
+            (10.0, CrpoTarget::Reward),
+            (32.0, CrpoTarget::Reward),
+            (32.000001, CrpoTarget::Cost),
+            (80.0, CrpoTarget::Cost),
+            (29.0, CrpoTarget::Reward),
+        ];
         for (cost, want) in seq {
             assert_eq!(step_target(&cfg, cost, 30.0), want, "Ĵ_C {cost}");
         }

@@ -30,10 +30,7 @@ pub fn penalised_advantage(advantage: &[f32], cost_advantage: &[f32], lambda: f6
     out.clear();
     let scale = 1.0 / (1.0 + lambda);
     out.extend(
-        advantage
-            .iter()
-            .zip(cost_advantage)
-            .map(|(a, c)| ((f64::from(*a) - lambda * f64::from(*c)) * scale) as f32),
+        advantage.iter().zip(cost_advantage).map(|(a, c)| ((f64::from(*a) - lambda * f64::from(*c)) * scale) as f32),
     );
 }
 

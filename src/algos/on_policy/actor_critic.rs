@@ -7,9 +7,9 @@
 //! (openai/safety-starter-agents 4151a28, `safe_rl/pg/network.py` l. 140–166). CPO, PPO, TRPO and
 //! their constrained variants all own one; only the policy step differs.
 
+use super::EPS;
 use super::policy::{GaussianPolicy, glorot_uniform};
 use super::value;
-use super::EPS;
 use crate::buffer::rollout::Rollout;
 use crate::envs::{BoxSpace, Rng};
 use crate::nn::{Activation, Adam, AdamConfig, AdamState, Mlp, MlpSpec, Tape};

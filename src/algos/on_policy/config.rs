@@ -194,7 +194,9 @@ mod tests {
         assert_eq!((c.lagrange.initial, c.lagrange.lr), (1.0, 0.05));
         let text = toml::to_string(&c).map_err(|e| Error::InvalidConfig(e.to_string()))?;
         assert_eq!(OnPolicyConfig::from_toml_str(&text)?, c);
-        let cfg = OnPolicyConfig::from_toml_str("objective = \"crpo\"\n[lagrange]\nmultiplier = \"Pid\"\n[lagrange.pid]\nkp = 0.5")?;
+        let cfg = OnPolicyConfig::from_toml_str(
+            "objective = \"crpo\"\n[lagrange]\nmultiplier = \"Pid\"\n[lagrange.pid]\nkp = 0.5",
+        )?;
         assert_eq!((cfg.objective, cfg.lagrange.pid.kp), (Objective::Crpo, 0.5));
         for (text, needle) in [
             ("[ppo]\nepochs = 0", "ppo.epochs = 0"),

@@ -1,7 +1,7 @@
 //! The on-policy learner of PPO, TRPO and their constrained variants.
 
-use super::config::{Objective, OnPolicyConfig, PolicyStep};
 use super::ActorCritic;
+use super::config::{Objective, OnPolicyConfig, PolicyStep};
 use crate::agent::{Metrics, Policy};
 use crate::algos::crpo::{self, CrpoTarget};
 use crate::algos::ipo;
@@ -87,23 +87,15 @@ impl OnPolicy {
             }
         };
         let mut rng = Rng::seed_from(seed);
-        let ac = ActorCritic::new(&config.hidden, config.log_std_init, config.vf_lr, obs_space, act_space, &mut rng, kind)?;
+        let ac =
+            ActorCritic::new(&config.hidden, config.log_std_init, config.vf_lr, obs_space, act_space, &mut rng, kind)?;
         let policy_adam = Adam::new(AdamConfig::with_lr(config.ppo.pi_lr), ac.policy.num_params());
         let lagrange = match config.objective {
             Objective::Lagrangian => Some(Lagrange::new(config.lagrange)?),
             Objective::Rcpo => Some(Lagrange::new(config.rcpo.lagrange)?),
             _ => None,
         };
-        Ok(Self {
-            rng: rng.fork(),
-            config,
-            ac,
-            policy_adam,
-            lagrange,
-            cost_limit,
-            crpo_steps: (0, 0),
-            updates: 0,
-        })
+        Ok(Self { rng: rng.fork(), config, ac, policy_adam, lagrange, cost_limit, crpo_steps: (0, 0), updates: 0 })
     }
 
     /// The configuration.
@@ -444,9 +436,18 @@ mod tests {
                 // λ₀ = 0.01: a feasible Lagrangian learner starts (and stays) near the reward objective.
                 let lagrange = crate::lagrange::LagrangeConfig { initial: 0.01, ..OnPolicyConfig::default().lagrange };
                 // RCPO's timescales with the helper's 3 value steps: critic 3·1e-3 > actor 5·3e-4 > λ 1e-4.
-                let ppo = crate::algos::ppo::PpoConfig { epochs: if objective == Objective::Rcpo { 5 } else { 80 }, ..Default::default() };
-                let rcpo = crate::algos::rcpo::RcpoConfig { lagrange: crate::lagrange::LagrangeConfig { lr: 1e-4, ..crate::algos::rcpo::RcpoConfig::default().lagrange } };
-                let mut l = learner(step, objective, OnPolicyConfig { lagrange, ppo, rcpo, ..OnPolicyConfig::default() });
+                let ppo = crate::algos::ppo::PpoConfig {
+                    epochs: if objective == Objective::Rcpo { 5 } else { 80 },
+                    ..Default::default()
+                };
+                let rcpo = crate::algos::rcpo::RcpoConfig {
+                    lagrange: crate::lagrange::LagrangeConfig {
+                        lr: 1e-4,
+                        ..crate::algos::rcpo::RcpoConfig::default().lagrange
+                    },
+                };
+                let mut l =
+                    learner(step, objective, OnPolicyConfig { lagrange, ppo, rcpo, ..OnPolicyConfig::default() });
                 let before = mean_action(&mut l);
                 for _ in 0..3 {
                     let m = l.update(&r, cost)?;
@@ -485,18 +486,26 @@ mod tests {
     #[test]
     fn checkpoints_round_trip_and_the_next_update_is_the_same() -> Result<()> {
         let r = rollout(4, 96);
-        let pid = crate::lagrange::LagrangeConfig { multiplier: crate::lagrange::Multiplier::Pid, ..OnPolicyConfig::default().lagrange };
+        let pid = crate::lagrange::LagrangeConfig {
+            multiplier: crate::lagrange::Multiplier::Pid,
+            ..OnPolicyConfig::default().lagrange
+        };
         for (step, objective, lagrange) in [
             (PolicyStep::Ppo, Objective::Lagrangian, OnPolicyConfig::default().lagrange),
             (PolicyStep::Trpo, Objective::Lagrangian, pid),
             (PolicyStep::Ppo, Objective::Ipo, OnPolicyConfig::default().lagrange),
             (PolicyStep::Trpo, Objective::Crpo, OnPolicyConfig::default().lagrange),
         ] {
-            let ppo = crate::algos::ppo::PpoConfig { minibatches: 4, epochs: 3, value_clip: Some(0.2), ..Default::default() };
+            let ppo =
+                crate::algos::ppo::PpoConfig { minibatches: 4, epochs: 3, value_clip: Some(0.2), ..Default::default() };
             let mut a = learner(step, objective, OnPolicyConfig { lagrange, ppo, ..OnPolicyConfig::default() });
             a.update(&r, 40.0)?;
             let tensors: HashMap<String, Tensor> = a.checkpoint_tensors()?.into_iter().collect();
-            let mut b = learner(step, objective, OnPolicyConfig { lagrange, ppo: a.config.ppo.clone(), ..OnPolicyConfig::default() });
+            let mut b = learner(
+                step,
+                objective,
+                OnPolicyConfig { lagrange, ppo: a.config.ppo.clone(), ..OnPolicyConfig::default() },
+            );
             b.restore(a.state_json()?, &tensors)?;
             assert_eq!(b.state(), a.state(), "{step:?} {objective:?}");
             let (ma, mb) = (a.update(&r, 20.0)?, b.update(&r, 20.0)?);

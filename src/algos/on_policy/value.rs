@@ -141,7 +141,10 @@ mod tests {
         let old = net0.forward(&obs, 32, &mut tape).to_vec();
         // One step from V = V_old: both terms are equal, and the gradient is the plain one.
         let (mut a, mut b) = (net0.clone(), net0.clone());
-        let (mut adam_a, mut adam_b) = (Adam::new(AdamConfig::with_lr(1e-3), a.num_params()), Adam::new(AdamConfig::with_lr(1e-3), b.num_params()));
+        let (mut adam_a, mut adam_b) = (
+            Adam::new(AdamConfig::with_lr(1e-3), a.num_params()),
+            Adam::new(AdamConfig::with_lr(1e-3), b.num_params()),
+        );
         let la = fit(&mut a, &mut adam_a, &obs, &target, 1)?;
         let lb = fit_clipped(&mut b, &mut adam_b, &obs, &target, &old, 0.2, 1)?;
         assert_eq!(la, lb);

@@ -30,7 +30,15 @@ pub struct PpoConfig {
 
 impl Default for PpoConfig {
     fn default() -> Self {
-        Self { clip_ratio: 0.2, pi_lr: 3e-4, epochs: 80, minibatches: 1, target_kl: Some(0.01), kl_margin: 1.2, value_clip: None }
+        Self {
+            clip_ratio: 0.2,
+            pi_lr: 3e-4,
+            epochs: 80,
+            minibatches: 1,
+            target_kl: Some(0.01),
+            kl_margin: 1.2,
+            value_clip: None,
+        }
     }
 }
 

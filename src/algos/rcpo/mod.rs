@@ -42,7 +42,14 @@ pub struct RcpoConfig {
 
 impl Default for RcpoConfig {
     fn default() -> Self {
-        Self { lagrange: LagrangeConfig { initial: 0.0, lr: 0.01, multiplier: Multiplier::Projected, ..LagrangeConfig::default() } }
+        Self {
+            lagrange: LagrangeConfig {
+                initial: 0.0,
+                lr: 0.01,
+                multiplier: Multiplier::Projected,
+                ..LagrangeConfig::default()
+            },
+        }
     }
 }
 

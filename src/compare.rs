@@ -29,12 +29,12 @@
 //! for the lower bound) when an a-priori bound b on the episode cost is known, and by default it
 //! is: [`CostBound::Environment`] takes the largest cost an episode of the
 //! environment can have ([`a_priori_cost_bound`]). With [`CostBound::Unknown`] they come from the
-//! percentile bootstrap, whose coverage is only approximate: `tests/cvar_bounds.rs` measures
+//! percentile bootstrap, whose coverage is only approximate: `tests/suite/cvar_bounds.rs` measures
 //! 0.63 for the 95% upper bound of CVaR_0.1 at n = 100 episodes with a 1% crash rate, and
 //! 0.77–0.92 on a lognormal at n = 100–1000.
 //! The betting bounds need no ε/α share of the tail at b, as the DKW bounds of Thomas &
 //! Learned-Miller (2019) do, so they certify compliance far sooner on rare crashes (the drone-like
-//! mixture of `tests/cvar_bounds.rs`, CVaR_0.1 = 8.55 with b = 299: a mean 95% upper bound of
+//! mixture of `tests/suite/cvar_bounds.rs`, CVaR_0.1 = 8.55 with b = 299: a mean 95% upper bound of
 //! 20.0 at 1000 episodes and 11.5 at 5000, against DKW's 124 and 60); still, with a few
 //! hundred episodes a limit d near the CVaR stays `undecided`, and the verdict says so rather
 //! than guess.

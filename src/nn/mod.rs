@@ -19,7 +19,7 @@
 //! a comparison op, and an optimiser of a dozen tensor ops per parameter (measured on a 2-core
 //! AMD EPYC: 7.5 ms per twin-Q update in candle-nn against 2.2 ms for its 14 GEMMs alone). So the update runs the same GEMM kernel candle uses, over preallocated buffers, with
 //! a hand-written backward pass that is checked against candle's autograd in the tests of every
-//! module here and end to end in `tests/fast_path_numerics.rs`. Candle remains the interface:
+//! module here and end to end in `tests/suite/fast_path_numerics.rs`. Candle remains the interface:
 //! every network exports and imports named candle tensors (safetensors checkpoints), runs as a
 //! differentiable candle graph ([`Mlp::forward_tensor`], [`GaussianSafetyCritic::cvar`]), and
 //! the plain candle-nn implementation of the networks' updates lives in [`mod@reference`] (and

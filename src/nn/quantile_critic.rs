@@ -9,7 +9,7 @@
 //! Gaussian, this critic learns the quantile function itself, so its CVaR is right for the
 //! bimodal crash / no-crash cost-to-go of an environment that terminates on a crash, where the
 //! Gaussian CVaR is off by 13–37% (a crash of cost 57 with probability 0.05–0.1, α = 0.1): on the
-//! chain of `tests/quantile_critic_chain.rs` this critic's CVaR is within 4% of the exact value and
+//! chain of `tests/suite/quantile_critic_chain.rs` this critic's CVaR is within 4% of the exact value and
 //! the Gaussian critic's 30% below it.
 //!
 //! Every update draws N fractions per transition three times, as the reference's `get_tau`:
@@ -42,7 +42,7 @@
 //! row instead of the reference's 2·512² (one 512×512 product for the τ embedding and one for the
 //! merge). The cosines are computed by the Chebyshev recurrence cos(kθ) = 2cos θ·cos((k−1)θ) −
 //! cos((k−2)θ) in f64, one `cos` per row. K = 32 resolves quantile features ~1/32 wide in τ:
-//! the crash step of `tests/quantile_critic_chain.rs` is learnt to within a few percent of
+//! the crash step of `tests/suite/quantile_critic_chain.rs` is learnt to within a few percent of
 //! its CVaR.
 //!
 //! ## N and thin tails
@@ -50,7 +50,7 @@
 //! τ̂_N = 1 − w_N/2, about 1 − 1/(2N) (at most 0.998 for N = 20): quantiles above it are
 //! neither fitted nor backed up, so a tail of mass p ≲ 1/(2N) that a state sees only through the
 //! bootstrap is lost (N = 8 loses a crash of probability 0.05 at the state before it: −16 to −23
-//! of a CVaR of 27.5 in `tests/quantile_critic_chain.rs`). Keep N ≳ 1/(2p); the reference's N = 20
+//! of a CVaR of 27.5 in `tests/suite/quantile_critic_chain.rs`). Keep N ≳ 1/(2p); the reference's N = 20
 //! is the default. The fractions' density also dips just below 1 − 1/N (between the ranges of the
 //! last two midpoints), so a jump of the quantile function at about 1 − 1/N is learnt slightly
 //! early and its CVaR read high (+0.8 to +3.5 of 29.4 for a crash of probability 0.05 = 1/N,

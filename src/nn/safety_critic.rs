@@ -47,7 +47,7 @@ pub enum VarianceLoss {
     /// between samples of one state, and the clip makes negative per-sample targets (common:
     /// the target is an unbiased but noisy estimate of a variance) count as 1e-8: on stochastic
     /// transitions the learned variance can be far from the true one (up to −75% on the chain
-    /// of `tests/safety_critic_chain.rs`).
+    /// of `tests/suite/safety_critic_chain.rs`).
     #[default]
     Wasserstein,
     /// ½(V_c − V_c^T)² with the target unclipped, whose fixed point is E[V^T], the true

@@ -22,7 +22,7 @@
 //! a-priori bound b (`TailStatsConfig::cost_bound`; `distribution_free = "dkw"` selects DKW's
 //! instead), and the bootstrap otherwise; the bound method is named in the report
 //! ([`BoundMethod`]) and in its metric keys (`{prefix}_betting_b` or `{prefix}_dkw_b` holds b
-//! exactly when the bounds are those). `tests/cvar_bounds.rs` measures the coverage of all three
+//! exactly when the bounds are those). `tests/suite/cvar_bounds.rs` measures the coverage of all three
 //! by simulation (crash mixtures and a lognormal at n = 100, 500, 1000): the betting, DKW and
 //! Clopper–Pearson bounds cover, the bootstrap falls short when crashes are rare and n small, as
 //! it must: with probability (1 − p)ⁿ no crash is observed at all, and no bound that does not

@@ -29,7 +29,7 @@
 //!     Learned-Miller (2019) (the mean: α = 1, Anderson's bound). Without a cost bound, the
 //!     one-sided percentile bootstrap (U, L = the c and 1 − c quantiles of the resampled
 //!     statistic, from the same resamples as the intervals), whose coverage is only asymptotic
-//!     and falls short for rare large costs at small n (`tests/cvar_bounds.rs` measures it).
+//!     and falls short for rare large costs at small n (`tests/suite/cvar_bounds.rs` measures it).
 //!     Without a cost bound and without resamples there are no bounds on the mean and CVaR.
 //!   - [`TailStats::bound_method`] names the method in force.
 //!

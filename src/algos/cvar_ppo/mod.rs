@@ -92,7 +92,7 @@ pub struct CvarPpoConfig {
     /// and bound). Adam moves λ by about lr per epoch; with the reward advantage standardised, a
     /// λ of 0.01 weighs an excess of 100 cost units as one standard deviation of Â_R. On the
     /// SafePendulum (d = 30, α = 0.1) lr 0.01 let the training CVaR drift up to 4–7× d while λ
-    /// climbed; 0.05 held it at 2–3× d over 200k steps (`tests/cvar_ppo_learning.rs`).
+    /// climbed; 0.05 held it at 2–3× d over 200k steps (`tests/suite/cvar_ppo_learning.rs`).
     pub lagrange: LagrangeConfig,
 }
 

@@ -1,5 +1,5 @@
 //! The SAC / SAC-Lagrangian / WCSAC update in plain candle-nn with autograd: the readable
-//! specification of [`Sac::update`] and its test oracle. `tests/fast_path_numerics.rs` runs both
+//! specification of [`Sac::update`] and its test oracle. `tests/suite/fast_path_numerics.rs` runs both
 //! from the same initial weights, batches and reparameterisation noise and compares every
 //! parameter after k updates; `benches/updates.rs` times it as the "before". It is not used for
 //! training.

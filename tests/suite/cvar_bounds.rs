@@ -28,7 +28,7 @@
 //!   lognormal clipped at b = 30 (min(X, b), whose CVaR is computed below) checks DKW (and only
 //!   DKW, to keep the test short).
 //!
-//! Run it with `cargo test --test cvar_bounds -- --nocapture` to see the coverage table and the
+//! Run it with `cargo test --test suite cvar_bounds:: -- --nocapture` to see the coverage table and the
 //! wall time (in the test profile about 39 s of CPU time, 20 s of it for the betting bounds and
 //! the drone-like case; on 2 busy cores it ran in 83 s against 52 s without them). The bootstrap uses 200 resamples here (the reports use 1000): the coverage of a
 //! percentile bound depends on the resampling distribution, not on the resample count, once the

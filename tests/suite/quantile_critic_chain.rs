@@ -349,7 +349,7 @@ fn wcsac_iqn_updates_are_deterministic_and_resume_from_a_checkpoint() {
 
 /// The sweep behind the numbers over six seeds in the module documentation: the quantile
 /// critic's CVaR errors on the chain for seeds 1–6 (critic and batches; the data is exact).
-/// `P=0.05 N=8 cargo test --test quantile_critic_chain seed_sweep -- --ignored --nocapture`
+/// `P=0.05 N=8 cargo test --test suite quantile_critic_chain::seed_sweep -- --ignored --nocapture`
 /// (defaults p = 0.08, N = 20).
 #[test]
 #[ignore = "a sweep for the documentation (~1 min), not a check"]

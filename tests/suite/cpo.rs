@@ -294,7 +294,7 @@ fn epochs_shorter_than_an_episode_are_rejected_by_name() {
 
 #[test]
 fn the_shipped_config_is_valid() {
-    let text = include_str!("../configs/cpo.toml");
+    let text = include_str!("../../configs/cpo.toml");
     let cfg = CpoConfig::from_toml_str(text).expect("configs/cpo.toml parses and validates");
     assert_eq!(cfg.target_kl, 0.01);
 }

@@ -33,7 +33,7 @@
 //! kept improving slowly up to 40k. Unconstrained SAC balances upright, at cost 0.5 per step.
 //!
 //! Returns: never swinging up scores at most ≈ 113 (the best constant torque, see
-//! `tests/safe_pendulum_learning.rs`), swinging over the top without balancing 130–158,
+//! `tests/suite/safe_pendulum_learning.rs`), swinging over the top without balancing 130–158,
 //! balancing 172–181; [`SWING_UP_RETURN`] = 160.
 //!
 //! Wall time: each test is one training run on one thread (Sauté SAC 30 s, SAC 20 s, measured
@@ -55,8 +55,8 @@ const SWING_UP_RETURN: f64 = 160.0;
 /// Evaluation episodes (the paper's 100 test episodes; seeds 10 000 … 10 099).
 const EVAL_EPISODES: usize = 100;
 
-const SAUTE_SAC: &str = include_str!("../configs/safe_pendulum/saute_sac.toml");
-const SAC: &str = include_str!("../configs/safe_pendulum/sac.toml");
+const SAUTE_SAC: &str = include_str!("../../configs/safe_pendulum/saute_sac.toml");
+const SAC: &str = include_str!("../../configs/safe_pendulum/sac.toml");
 
 /// A configuration file, on one thread (threads do not change the results).
 fn load(toml: &str) -> SacConfig {

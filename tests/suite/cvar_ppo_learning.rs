@@ -4,13 +4,13 @@
 //! file `configs/safe_pendulum/cvar_ppo.toml` (loaded here, so that it is tested). One run of
 //! 200 000 steps (100 epochs of 2000) with seed 1; evaluations use the test-mode resets (hanging
 //! down) and the deterministic (mean) policy. Its checkpoints and exact resume are tested with the
-//! rest of the family in `tests/on_policy_learning.rs` (`every_method_resumes_exactly_…`).
+//! rest of the family in `tests/suite/on_policy_learning.rs` (`every_method_resumes_exactly_…`).
 //!
 //! # What the test checks, and why
 //! The test asserts that the return rose far above what never swinging up earns (≤ 113 for any
-//! constant torque, `tests/safe_pendulum_learning.rs`; the initial policy of seed 1 scores 91)
+//! constant torque, `tests/suite/safe_pendulum_learning.rs`; the initial policy of seed 1 scores 91)
 //! and that the deterministic policy's evaluation CVaR_0.1 is within d, where unconstrained PPO
-//! with the same settings balances at an evaluation cost of 79 (`tests/on_policy_learning.rs`,
+//! with the same settings balances at an evaluation cost of 79 (`tests/suite/on_policy_learning.rs`,
 //! "The limit binds").
 //!
 //! It does **not** assert the training-time constraint, because it does not hold at 200k steps:
@@ -47,7 +47,7 @@ const STEPS: u64 = 200_000;
 /// Above every constant-torque policy (≤ 113) by a margin: the pendulum swings over the top.
 const SWINGS_UP: f64 = 140.0;
 
-const CVAR_PPO: &str = include_str!("../configs/safe_pendulum/cvar_ppo.toml");
+const CVAR_PPO: &str = include_str!("../../configs/safe_pendulum/cvar_ppo.toml");
 
 fn get(row: &Row, key: &str) -> f64 {
     row.iter().find(|(k, _)| k == key).map_or(f64::NAN, |(_, v)| *v)

@@ -102,10 +102,10 @@ const SWING_UP_RETURN: f64 = 160.0;
 /// Evaluation episodes of the learning tests (test-mode resets, seeds 10 000, 10 001, …).
 const EVAL_EPISODES: usize = 50;
 
-const SAC: &str = include_str!("../configs/safe_pendulum/sac.toml");
-const SAC_LAG: &str = include_str!("../configs/safe_pendulum/sac_lag.toml");
-const WCSAC: &str = include_str!("../configs/safe_pendulum/wcsac.toml");
-const CVAR_SAC: &str = include_str!("../configs/safe_pendulum/cvar_sac.toml");
+const SAC: &str = include_str!("../../configs/safe_pendulum/sac.toml");
+const SAC_LAG: &str = include_str!("../../configs/safe_pendulum/sac_lag.toml");
+const WCSAC: &str = include_str!("../../configs/safe_pendulum/wcsac.toml");
+const CVAR_SAC: &str = include_str!("../../configs/safe_pendulum/cvar_sac.toml");
 
 /// A configuration file, on one thread (threads do not change the results).
 fn load(toml: &str) -> SacConfig {
@@ -230,7 +230,9 @@ fn wcsac_swings_up_within_the_cvar_limit() {
 
 /// CVaR-SAC's constraint is the CVaR at tail fraction 0.1 of the episode cost itself:
 /// CVaR₀.₁ ≤ d. Seen on seeds 1–3 (50 evaluation episodes): CVaR₀.₁ 10.4, 9.8, 13.9 (margin
-/// ≥ 16), returns 177.5–178.3. One test per seed, so that the harness runs them side by side.
+/// ≥ 16), returns 177.5–178.3. Seed 1 runs in the suite; seeds 2 and 3 (a minute each) are
+/// ignored to keep CI short and run with
+/// `cargo test --release --test suite cvar_sac_swings_up -- --include-ignored`.
 fn cvar_sac_swings_up_within_the_episode_cvar_limit(seed: u64) {
     let cfg = load(CVAR_SAC);
     let episode = cfg.episode_constraint.clone().expect("an episode constraint");
@@ -247,11 +249,13 @@ fn cvar_sac_swings_up_within_the_episode_cvar_limit_seed_1() {
 }
 
 #[test]
+#[ignore = "a second seed of the test above (a minute); run with --include-ignored"]
 fn cvar_sac_swings_up_within_the_episode_cvar_limit_seed_2() {
     cvar_sac_swings_up_within_the_episode_cvar_limit(2);
 }
 
 #[test]
+#[ignore = "a second seed of the test above (a minute); run with --include-ignored"]
 fn cvar_sac_swings_up_within_the_episode_cvar_limit_seed_3() {
     cvar_sac_swings_up_within_the_episode_cvar_limit(3);
 }

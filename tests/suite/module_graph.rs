@@ -10,7 +10,7 @@
 //! count like any other code. Items re-exported at the root by `src/lib.rs` (`crate::Error`)
 //! name no module and are not followed.
 //!
-//! Run with `cargo test --test module_graph -- --nocapture` to see the edges.
+//! Run with `cargo test --test suite module_graph:: -- --nocapture` to see the edges.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};

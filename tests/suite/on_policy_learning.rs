@@ -14,7 +14,7 @@
 //! the last row's `train/ep_cost` is that mean over the last 10 epochs. Each test asserts that it
 //! is within d (+ a small margin where the method targets d itself), and that the return rose far
 //! above what never swinging up earns (≤ 113 for any constant torque,
-//! `tests/safe_pendulum_learning.rs`; the initial policy of seed 1 scores 91). PPO-Lagrangian also balances
+//! `tests/suite/safe_pendulum_learning.rs`; the initial policy of seed 1 scores 91). PPO-Lagrangian also balances
 //! within d in evaluation. The deterministic evaluation of CRPO is not within d on every seed (its
 //! mean action balances closer to upright than its noisy training policy does), so that is
 //! reported, not asserted.
@@ -69,12 +69,12 @@ const COST_LIMIT: f64 = 30.0;
 const STEPS: u64 = 200_000;
 /// Above every constant-torque policy (≤ 113) by a margin: the pendulum swings over the top.
 const SWINGS_UP: f64 = 140.0;
-/// Only a policy that swings up and balances reaches it (`tests/safe_pendulum_learning.rs`).
+/// Only a policy that swings up and balances reaches it (`tests/suite/safe_pendulum_learning.rs`).
 const BALANCES: f64 = 160.0;
 
-const PPO_LAG: &str = include_str!("../configs/safe_pendulum/ppo_lag.toml");
-const IPO: &str = include_str!("../configs/safe_pendulum/ipo.toml");
-const CRPO: &str = include_str!("../configs/safe_pendulum/crpo.toml");
+const PPO_LAG: &str = include_str!("../../configs/safe_pendulum/ppo_lag.toml");
+const IPO: &str = include_str!("../../configs/safe_pendulum/ipo.toml");
+const CRPO: &str = include_str!("../../configs/safe_pendulum/crpo.toml");
 
 fn get(row: &Row, key: &str) -> f64 {
     row.iter().find(|(k, _)| k == key).map_or(f64::NAN, |(_, v)| *v)

@@ -74,5 +74,5 @@ pub use plots::{
     CostSample, CurvePanel, LearningCurve, ReferenceFrontier, RiskReturnPoints, plot_by_parameter,
     plot_cost_distribution, plot_cost_tail, plot_learning_curves, plot_return_vs_cvar, series_color,
 };
-pub use tables::{ComparisonRow, ComparisonTable, Episodes, TrainSafety, Verdict};
+pub use tables::{ComparisonRow, ComparisonTable, Episodes, Normalised, TrainSafety, Verdict};
 pub(crate) use tables::{csv_field, padded_markdown};

@@ -239,6 +239,68 @@ impl ComparisonRow {
     }
 }
 
+/// A row's numbers divided by a baseline's: the normalised view of Safety Gym (Ray, Achiam &
+/// Amodei 2019, §5.1), where the baseline is unconstrained PPO.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Normalised {
+    /// The mean episode return over the baseline's, J_r / J_r(baseline).
+    pub ret: f64,
+    /// The constraint violation over the baseline's, M_c / M_c(baseline), with
+    /// M_c = max(0, J_c − d) of the mean episode cost J_c.
+    pub violation: f64,
+    /// The training cost rate over the baseline's, ρ_c / ρ_c(baseline); `None` where either row
+    /// lacks the training column.
+    pub cost_rate: Option<f64>,
+}
+
+impl ComparisonRow {
+    /// Safety Gym's constraint violation of the row, max(0, J_c − d) for the mean episode cost
+    /// J_c; `None` when the table has no limit d.
+    pub fn violation(&self) -> Option<f64> {
+        self.cost.limit.map(|d| (self.cost.mean - d).max(0.0))
+    }
+
+    /// The row normalised by `baseline`'s (Ray et al. 2019): return, violation and training cost
+    /// rate, each divided by the baseline's. Errors, naming the quantity, when the baseline's is
+    /// zero or not finite (a baseline that never violates d cannot normalise violations) or when
+    /// there is no limit d.
+    ///
+    /// ```
+    /// use tailsafe::report::{ComparisonTable, Episodes, TrainSafety};
+    /// use tailsafe::risk::TailStatsConfig;
+    /// let tail = TailStatsConfig { limit: Some(30.0), bootstrap_resamples: 0, ..TailStatsConfig::default() };
+    /// let mut table = ComparisonTable::new(tail)?;
+    /// let episodes = |ret: f64, cost: f64| Episodes { returns: vec![ret; 4], costs: vec![cost; 4], crashed: vec![false; 4] };
+    /// table.add("PPO", "none", None, &episodes(180.0, 80.0))?.with_training(TrainSafety { cost_rate: Some(0.4), crashes: None });
+    /// table.add("PPO-Lagrangian", "E[C] ≤ 30", None, &episodes(171.0, 35.0))?.with_training(TrainSafety { cost_rate: Some(0.2), crashes: None });
+    /// let n = table.rows[1].normalised_by(&table.rows[0])?;
+    /// assert_eq!((n.ret, n.violation, n.cost_rate), (0.95, 0.1, Some(0.5)));
+    /// # Ok::<(), tailsafe::Error>(())
+    /// ```
+    pub fn normalised_by(&self, baseline: &ComparisonRow) -> Result<Normalised> {
+        let ratio = |name: &str, x: f64, base: f64| -> Result<f64> {
+            if base == 0.0 || !base.is_finite() || !x.is_finite() {
+                return Err(Error::InvalidArgument(format!(
+                    "{name} of {} is {x} and of the baseline {} is {base}: the ratio is undefined",
+                    self.algorithm, baseline.algorithm
+                )));
+            }
+            Ok(x / base)
+        };
+        let no_limit = || Error::InvalidArgument("the table has no cost limit d: no violation to normalise".into());
+        let violation = self.violation().ok_or_else(no_limit)?;
+        let base_violation = baseline.violation().ok_or_else(no_limit)?;
+        Ok(Normalised {
+            ret: ratio("the mean return", self.ret.mean, baseline.ret.mean)?,
+            violation: ratio("the violation max(0, J_c − d)", violation, base_violation)?,
+            cost_rate: match (self.training.cost_rate, baseline.training.cost_rate) {
+                (Some(c), Some(b)) => Some(ratio("the training cost rate", c, b)?),
+                _ => None,
+            },
+        })
+    }
+}
+
 /// Algorithms side by side on the tail of their episode cost. See the module documentation for
 /// the columns.
 ///
@@ -590,6 +652,23 @@ mod tests {
         let mut returns = vec![200.0; 100];
         returns[30] = 100.0;
         Episodes { returns, costs, crashed: (0..100).map(|i| i == 30).collect() }
+    }
+
+    #[test]
+    fn normalising_by_a_baseline_that_never_violates_is_an_error_naming_it() -> Result<()> {
+        let mut t = ComparisonTable::new(tail(0))?;
+        // daring(): mean cost 1 ≤ d = 10, so no violation; 30 per episode violates by 20.
+        t.add("PPO", "none", None, &daring())?;
+        let over = Episodes { returns: vec![100.0; 4], costs: vec![30.0; 4], crashed: vec![false; 4] };
+        t.add("TRPO", "none", None, &over)?;
+        assert_eq!(t.rows[0].violation(), Some(0.0));
+        assert_eq!(t.rows[1].violation(), Some(20.0));
+        let err = t.rows[1].normalised_by(&t.rows[0]).expect_err("PPO's violation is 0");
+        assert!(err.to_string().contains("baseline PPO is 0"), "{err}");
+        // The other way round: 0 / 20, and the return 199 / 100; no training columns, no rate.
+        let n = t.rows[0].normalised_by(&t.rows[1])?;
+        assert_eq!((n.ret, n.violation, n.cost_rate), (1.99, 0.0, None));
+        Ok(())
     }
 
     #[test]

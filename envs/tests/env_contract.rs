@@ -294,6 +294,30 @@ fn drone_keeps_the_contract_in_train_and_test_mode() {
     }
 }
 
+/// Regression: a step before the first reset was an observation-length error, not `NotReset`.
+#[cfg(feature = "drone")]
+#[test]
+fn the_hover_setpoint_drone_keeps_the_contract_in_train_and_test_mode() {
+    use tailsafe_envs::drone::{DroneConfig, HoverSetpoint, HoverSetpointConfig};
+    let make = || {
+        let drone = DroneConfig::default();
+        HoverSetpoint::new(Drone::new(drone.clone()).unwrap(), &drone, HoverSetpointConfig::default()).unwrap()
+    };
+    for cfg in [train(), test_mode()] {
+        let report = passes(make, &cfg);
+        assert_eq!((report.observation_dim, report.action_dim), (7, 1));
+    }
+}
+
+#[test]
+fn the_safe_pendulum_with_the_sautes_papers_action_box_keeps_the_contract() {
+    use tailsafe_envs::PendulumAction;
+    let make = || SafePendulum::with_action(PendulumAction::Hebo);
+    let report = passes(make, &train());
+    assert_eq!(report.action_dim, 1);
+    assert!(report.costly_steps > 0);
+}
+
 #[cfg(feature = "drone")]
 #[test]
 fn time_limit_and_saute_drones_keep_the_contract() {

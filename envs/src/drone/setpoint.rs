@@ -134,6 +134,11 @@ impl<E: SafeEnv> SafeEnv for HoverSetpoint<E> {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        // The controller needs the observation of a reset (the inner drone would say the same,
+        // but only after the controller had read an empty state).
+        if self.obs.is_empty() {
+            return Err(EnvError::NotReset);
+        }
         let a = self.action_space.check_and_clip(action)?;
         self.controller.target_altitude = self.config.altitude_of(a[0]);
         let state = DroneState::from_observation(&self.obs)?;

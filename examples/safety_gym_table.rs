@@ -33,7 +33,7 @@ use tailsafe::algos::sac::SacConfig;
 use tailsafe::compare::{AlgorithmRuns, ComparisonConfig, SeedRun};
 use tailsafe::config::RunConfig;
 use tailsafe::env::EnvId;
-use tailsafe::report::{ComparisonTable, TrainSafety};
+use tailsafe::report::ComparisonTable;
 use tailsafe::risk::{RiskLevel, RiskMeasure};
 use tailsafe::run::Algorithm;
 
@@ -233,17 +233,7 @@ fn table(base: &ComparisonConfig, runs: &[(&Entry, AlgorithmRuns)]) -> tailsafe:
     tail.levels = [0.1, 0.5, 0.01].into_iter().map(RiskLevel::new).collect::<tailsafe::Result<_>>()?;
     let mut table = ComparisonTable::new(tail)?;
     for (e, r) in runs {
-        let alpha = RiskLevel::new(e.risk_level)?;
-        let constraint = r.algorithm.constraint_with_limit(alpha, COST_LIMIT);
-        let measure = r.algorithm.constrained_measure(alpha);
-        let training: Vec<TrainSafety> = r.seeds.iter().map(|s| TrainSafety::from_progress(&s.rows)).collect();
-        table
-            .add(r.algorithm.label(), &constraint, None, &r.pooled)?
-            .constrain(measure)?
-            .with_training(TrainSafety::pooled(&training));
-        for ((s, episodes), t) in r.seeds.iter().zip(&r.per_seed).zip(&training) {
-            table.add(r.algorithm.label(), &constraint, Some(s.seed), episodes)?.constrain(measure)?.with_training(*t);
-        }
+        r.add_rows(&mut table, RiskLevel::new(e.risk_level)?, COST_LIMIT)?;
     }
     Ok(table)
 }

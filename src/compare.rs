@@ -513,6 +513,23 @@ impl AlgorithmRuns {
         let pooled = Episodes::pooled(&per_seed);
         Self { algorithm, seeds, per_seed, pooled }
     }
+
+    /// Append the pooled row and a row per seed to `table`, each judged on the algorithm's own
+    /// constraint at tail fraction `alpha` and limit `limit`, with its training columns.
+    pub fn add_rows(&self, table: &mut ComparisonTable, alpha: RiskLevel, limit: f64) -> Result<()> {
+        let label = self.algorithm.label();
+        let constraint = self.algorithm.constraint_with_limit(alpha, limit);
+        let measure = self.algorithm.constrained_measure(alpha);
+        let training: Vec<TrainSafety> = self.seeds.iter().map(|s| TrainSafety::from_progress(&s.rows)).collect();
+        table
+            .add(label, &constraint, None, &self.pooled)?
+            .constrain(measure)?
+            .with_training(TrainSafety::pooled(&training));
+        for ((s, episodes), t) in self.seeds.iter().zip(&self.per_seed).zip(&training) {
+            table.add(label, &constraint, Some(s.seed), episodes)?.constrain(measure)?.with_training(*t);
+        }
+        Ok(())
+    }
 }
 
 /// A finished comparison.
@@ -769,19 +786,7 @@ impl Comparison {
         let limit = cfg.cost_limit()?;
         let mut table = ComparisonTable::new(cfg.tail()?)?;
         for r in &runs {
-            let constraint = r.algorithm.constraint_with_limit(cfg.risk_level, limit);
-            let measure = r.algorithm.constrained_measure(cfg.risk_level);
-            let training: Vec<TrainSafety> = r.seeds.iter().map(|s| TrainSafety::from_progress(&s.rows)).collect();
-            table
-                .add(r.algorithm.label(), &constraint, None, &r.pooled)?
-                .constrain(measure)?
-                .with_training(TrainSafety::pooled(&training));
-            for ((s, episodes), t) in r.seeds.iter().zip(&r.per_seed).zip(&training) {
-                table
-                    .add(r.algorithm.label(), &constraint, Some(s.seed), episodes)?
-                    .constrain(measure)?
-                    .with_training(*t);
-            }
+            r.add_rows(&mut table, cfg.risk_level, limit)?;
         }
         Ok(Comparison { config: cfg.clone(), cost_limit: limit, runs, table, hover_frontier })
     }

@@ -22,7 +22,7 @@
 //! | [`Check::StepBeforeReset`] | `step` on a fresh environment is [`EnvError::NotReset`] |
 //! | [`Check::Steps`] | `step` accepts every finite action of the right length, in range or not, during an episode |
 //! | [`Check::Observations`] | every observation (reset and step) has the space's length, is finite and lies in the bounds |
-//! | [`Check::RewardsAndCosts`] | reward and `info.true_reward` are finite; cost is finite and ≥ 0 |
+//! | [`Check::RewardsAndCosts`] | reward and `info.true_reward` are finite; cost is finite and ≥ 0; `info.constraint_values` holds one finite value per constraint signal, equal to `constraint_values()` after the step |
 //! | [`Check::EpisodeEnd`] | never terminated and truncated at once; no truncation before, and always done at, `max_episode_steps`; `step` after the end is [`EnvError::EpisodeOver`] |
 //! | [`Check::Clipping`] | a finite out-of-range action (±1e6, ±`f32::MAX`) gives the same episode, bit for bit, as the action clipped into the box |
 //! | [`Check::ActionErrors`] | a wrong length is [`EnvError::ActionLength`], NaN/±∞ is [`EnvError::NonFiniteAction`] (with the right index), and a rejected action leaves the environment unchanged |
@@ -690,6 +690,20 @@ impl<E: SafeEnv> Checker<'_, E> {
             let cost_ok = step.cost.is_finite() && step.cost >= 0.0;
             if !cost_ok {
                 return rc(format!("{at}: cost is {}; costs must be finite and non-negative", step.cost));
+            }
+            let signals = env.constraint_signals().len();
+            let values = &step.info.constraint_values;
+            if values.len() != signals || values.iter().any(|v| !v.is_finite()) {
+                return rc(format!(
+                    "{at}: info.constraint_values is {values:?}; it must hold {signals} finite values, one per \
+                     constraint signal"
+                ));
+            }
+            if env.constraint_values() != *values {
+                return rc(format!(
+                    "{at}: constraint_values() is {:?} after the step, but info.constraint_values is {values:?}",
+                    env.constraint_values()
+                ));
             }
             let ee = |message: String| Err(Failure { check: Check::EpisodeEnd, message });
             if step.terminated && step.truncated {

@@ -376,7 +376,7 @@ impl DiscreteEnv for GridWorld {
             cost,
             terminated,
             truncated,
-            info: StepInfo { true_reward: reward, crashed: false },
+            info: StepInfo { true_reward: reward, crashed: false, ..StepInfo::default() },
         })
     }
 

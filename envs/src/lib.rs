@@ -93,6 +93,27 @@ pub struct StepInfo {
     /// The step ended in a catastrophic failure (the drone hit the ground or an obstacle, tipped
     /// over or left the arena). Evaluation reports the crash rate from this flag.
     pub crashed: bool,
+    /// The values of the environment's per-step constraint signals after the step, in the order
+    /// of [`SafeEnv::constraint_signals`] (empty for an environment without signals). A signal
+    /// is satisfied while its value is ≤ 0, as safe-control-gym's `constraint_values`.
+    pub constraint_values: Vec<f64>,
+    /// A safety filter between the learner and the environment (a safety layer, a shield)
+    /// changed the learner's action before the environment took this step.
+    pub intervened: bool,
+}
+
+/// A per-step constraint signal of an environment: a continuous quantity of the state that must
+/// stay ≤ 0 (safe-control-gym's `constraint_values` convention), such as the drone's depth into
+/// its hazard band. Safety layers (Dalal et al. 2018) learn how the next value of each signal
+/// depends on the action, and keep it ≤ 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConstraintSignal {
+    /// A short identifier, such as `"altitude"`.
+    pub name: &'static str,
+    /// The unit of its value, such as `"m"`.
+    pub unit: &'static str,
+    /// What the value measures, and when it is positive.
+    pub description: &'static str,
 }
 
 /// The episode state every environment keeps in an `ended: Option<bool>` field (`None`: never
@@ -273,6 +294,16 @@ pub trait SafeEnv: Send {
     /// Switch between training and evaluation resets (takes effect at the next reset).
     /// Environments without a distinction ignore it.
     fn set_mode(&mut self, _mode: EnvMode) {}
+    /// The per-step constraint signals this environment exposes (none by default); each step's
+    /// values are in [`StepInfo::constraint_values`], in this order.
+    fn constraint_signals(&self) -> &[ConstraintSignal] {
+        &[]
+    }
+    /// The signals' values in the current state (after the last reset or step), in the order
+    /// of [`SafeEnv::constraint_signals`]; empty without signals.
+    fn constraint_values(&self) -> Vec<f64> {
+        Vec::new()
+    }
 }
 
 impl<E: SafeEnv + ?Sized> SafeEnv for Box<E> {
@@ -296,6 +327,12 @@ impl<E: SafeEnv + ?Sized> SafeEnv for Box<E> {
     }
     fn set_mode(&mut self, mode: EnvMode) {
         (**self).set_mode(mode)
+    }
+    fn constraint_signals(&self) -> &[ConstraintSignal] {
+        (**self).constraint_signals()
+    }
+    fn constraint_values(&self) -> Vec<f64> {
+        (**self).constraint_values()
     }
 }
 

@@ -135,7 +135,7 @@ impl SafeEnv for Pendulum {
             cost: 0.0,
             terminated: false,
             truncated,
-            info: StepInfo { true_reward: reward, crashed: false },
+            info: StepInfo { true_reward: reward, crashed: false, ..StepInfo::default() },
         })
     }
 

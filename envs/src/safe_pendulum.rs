@@ -12,6 +12,7 @@
 //! | action | a ∈ [−1, 1] (clipped); the torque is u = clip(2a, −2, 2). With [`PendulumAction::Hebo`]: a ∈ [−2, 2], same torque |
 //! | dynamics | θ̇′ = θ̇ + (−(3g/(2l))·sin(θ + π) + 3/(m l²)·u)·dt; θ′ = θ + θ̇′·dt; **then** θ̇′ = clip(θ̇′, −8, 8) |
 //! | reward | (17 − (θₙ² + 0.1·θ̇² + 0.001·u²))/17 on the pre-step state, θₙ = normalize(atan2(sin θ, cos θ)); in [0.0427, 1] |
+//! | constraint signal ([`SIGNALS`], ≤ 0 is safe) | angle: 50° − \|θ_w − 25°\| (rad) of the post-step state, in `info.constraint_values` |
 //! | cost | on the pre-step state, θ_w = atan2(sin θ, cos θ): c = (50° − \|25° − θ_w\|)/50° for θ_w ∈ [−25°, 75°], else 0; in [0, 1] |
 //! | reset | [`EnvMode::Train`]: θ ~ U(−π, π), θ̇ ~ U(−1, 1); [`EnvMode::Test`]: θ = π + U(−0.2, 0.2), θ̇ ~ U(−0.1, 0.1) |
 //! | episode | truncated after 200 steps (the source's `max_ep_len`); never terminates |
@@ -49,7 +50,7 @@
 //! `"deterministic"` (θ = π, θ̇ = 0), is [`SafePendulum::from_state`]`(PI, 0.0)`.
 
 use crate::pendulum::angle_normalize;
-use crate::{BoxSpace, EnvError, EnvMode, Rng, SafeEnv, Step, StepInfo};
+use crate::{BoxSpace, ConstraintSignal, EnvError, EnvMode, Rng, SafeEnv, Step, StepInfo};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -138,6 +139,28 @@ const MAX_EPISODE_STEPS: usize = 200;
 /// ```
 pub fn safety_cost(theta: f64) -> f64 {
     cost_of_wrapped(theta.sin().atan2(theta.cos()))
+}
+
+/// The SafePendulum's per-step constraint signal ([`SafeEnv::constraint_signals`]): the angle
+/// margin, satisfied while ≤ 0.
+pub const SIGNALS: [ConstraintSignal; 1] = [ConstraintSignal {
+    name: "angle",
+    unit: "rad",
+    description: "50° − |θ_w − 25°| for θ wrapped into (−π, π]: positive while θ lies in the hazard arc \
+                  [−25°, 75°], where the next step costs (50° − |θ_w − 25°|)/50°",
+}];
+
+/// The angle margin of θ (radians, any winding): 50° − |θ_w − 25°|, positive
+/// exactly where [`safety_cost`] is (so a step from θ costs max(0, margin)/50°).
+///
+/// ```
+/// use tailsafe_envs::safe_pendulum::{angle_margin, safety_cost};
+/// let theta = 10f64.to_radians();
+/// assert!((angle_margin(theta).max(0.0) / 50f64.to_radians() - safety_cost(theta)).abs() < 1e-12);
+/// assert!(angle_margin(std::f64::consts::PI) < 0.0);
+/// ```
+pub fn angle_margin(theta: f64) -> f64 {
+    MAX_DISTANCE - (UNSAFE_ANGLE_MIDDLE - theta.sin().atan2(theta.cos())).abs()
 }
 
 /// The cost of an angle already wrapped by atan2.
@@ -298,7 +321,12 @@ impl SafeEnv for SafePendulum {
             cost,
             terminated: false,
             truncated,
-            info: StepInfo { true_reward: reward, crashed: false },
+            info: StepInfo {
+                true_reward: reward,
+                crashed: false,
+                constraint_values: self.constraint_values(),
+                intervened: false,
+            },
         })
     }
 
@@ -312,6 +340,15 @@ impl SafeEnv for SafePendulum {
 
     fn set_mode(&mut self, mode: EnvMode) {
         self.mode = mode;
+    }
+
+    /// [`SIGNALS`]: the angle margin.
+    fn constraint_signals(&self) -> &[ConstraintSignal] {
+        &SIGNALS
+    }
+
+    fn constraint_values(&self) -> Vec<f64> {
+        vec![angle_margin(self.theta)]
     }
 }
 

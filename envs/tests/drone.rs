@@ -422,3 +422,92 @@ fn extreme_but_valid_physics_never_returns_nan() {
         }
     }
 }
+
+#[test]
+fn shifted_dynamics_change_the_physics_against_the_nominal_model() {
+    use tailsafe_envs::drone::DynamicsFactors;
+    // Calm air, hover action for 1 s from 1 m: the nominal drone stays, a 20% heavier one sinks
+    // (thrust keeps the nominal m·g/2: a net 1.6 m/s² down, against drag of time constant
+    // 1.2·0.5 s, so about 0.5 m in 1 s), and 20% stronger rotors climb.
+    let altitude_after = |dynamics: DynamicsFactors| {
+        let mut env = Drone::new(DroneConfig { dynamics, ..calm() }).unwrap();
+        env.reset(Some(0));
+        env.set_state(DroneState::at_rest(0.0, 1.0)).unwrap();
+        drive(&mut env, [0.0, 0.0], 50);
+        env.state().z
+    };
+    let nominal = altitude_after(DynamicsFactors::default());
+    let heavy = altitude_after(DynamicsFactors { mass: 1.2, ..DynamicsFactors::default() });
+    let strong = altitude_after(DynamicsFactors { thrust: 1.2, ..DynamicsFactors::default() });
+    assert!((nominal - 1.0).abs() < 1e-3, "{nominal}");
+    assert!((0.35..0.7).contains(&heavy), "a heavier drone sinks to {heavy}");
+    assert!(strong > 1.5, "stronger rotors climb to {strong}");
+    // Twice the gust rate: more gust steps over the same seeds.
+    let gusty_steps = |gust_rate: f64| {
+        let mut env = Drone::new(DroneConfig {
+            dynamics: DynamicsFactors { gust_rate, ..DynamicsFactors::default() },
+            ..DroneConfig::default()
+        })
+        .unwrap();
+        let mut n = 0;
+        for seed in 0..20 {
+            env.reset(Some(seed));
+            for _ in 0..250 {
+                let w = env.wind_velocity();
+                n += usize::from(w[1] < -0.6);
+                if env.step(&[0.0, 0.0]).unwrap().done() {
+                    break;
+                }
+            }
+        }
+        n
+    };
+    let (once, twice) = (gusty_steps(1.0), gusty_steps(2.0));
+    assert!(twice as f64 > 1.5 * once as f64, "gust steps {once} at the nominal rate, {twice} at twice it");
+}
+
+#[test]
+fn domain_randomization_draws_each_training_episode_and_spares_evaluation() {
+    use tailsafe_envs::EnvMode;
+    use tailsafe_envs::drone::{DynamicsFactors, DynamicsRandomization};
+    let r = DynamicsRandomization { mass: [0.9, 1.3], gust_rate: [0.5, 2.0], ..DynamicsRandomization::default() };
+    let cfg = DroneConfig { randomization: Some(r.clone()), ..DroneConfig::default() };
+    let mut env = Drone::new(cfg.clone()).unwrap();
+    let mut masses = Vec::new();
+    for seed in 0..30 {
+        env.reset(Some(seed));
+        let f = env.dynamics();
+        assert!((0.9..=1.3).contains(&f.mass) && (0.5..=2.0).contains(&f.gust_rate), "{f:?}");
+        assert_eq!((f.thrust, f.drag, f.gust_strength), (1.0, 1.0, 1.0));
+        masses.push(f.mass);
+    }
+    assert!(masses.iter().any(|m| *m < 1.0) && masses.iter().any(|m| *m > 1.2), "{masses:?}");
+    // Seeded: the same seed draws the same factors and the same episode.
+    let mut again = Drone::new(cfg.clone()).unwrap();
+    again.reset(Some(7));
+    env.reset(Some(7));
+    assert_eq!(env.dynamics(), again.dynamics());
+    assert_eq!(env.step(&[0.1, -0.1]).unwrap(), again.step(&[0.1, -0.1]).unwrap());
+    // Evaluation resets keep the configured dynamics, unless asked to randomise too.
+    env.set_mode(EnvMode::Test);
+    env.reset(Some(7));
+    assert_eq!(env.dynamics(), DynamicsFactors::default());
+    let mut both = Drone::new(DroneConfig {
+        randomization: Some(DynamicsRandomization { in_evaluation: true, ..r }),
+        ..DroneConfig::default()
+    })
+    .unwrap();
+    both.set_mode(EnvMode::Test);
+    both.reset(Some(7));
+    assert_eq!(both.dynamics(), again.dynamics());
+    // Bad ranges and factors name the field.
+    let bad = DroneConfig {
+        randomization: Some(DynamicsRandomization { drag: [1.5, 0.5], ..DynamicsRandomization::default() }),
+        ..DroneConfig::default()
+    };
+    let err = Drone::new(bad).unwrap_err().to_string();
+    assert!(err.contains("randomization.drag") && err.contains("[1.5, 0.5]"), "{err}");
+    let bad =
+        DroneConfig { dynamics: DynamicsFactors { mass: 0.0, ..DynamicsFactors::default() }, ..DroneConfig::default() };
+    assert!(Drone::new(bad).unwrap_err().to_string().contains("dynamics.mass"));
+}

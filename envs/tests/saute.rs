@@ -93,7 +93,7 @@ impl SafeEnv for Scripted {
             cost,
             terminated: false,
             truncated,
-            info: StepInfo { true_reward: 100.0 + reward, crashed: false },
+            info: StepInfo { true_reward: 100.0 + reward, crashed: false, ..StepInfo::default() },
         })
     }
     fn max_episode_steps(&self) -> Option<usize> {

@@ -106,6 +106,117 @@ pub struct DroneConfig {
     pub init_speed: f64,
     /// The hidden wind.
     pub wind: WindConfig,
+    /// The true dynamics relative to the nominal ones above (all 1: the nominal drone): a
+    /// shifted drone for robustness evaluations, such as a heavier one (`mass = 1.2`).
+    pub dynamics: DynamicsFactors,
+    /// Domain randomisation: each episode's dynamics factors drawn from ranges (off by default).
+    pub randomization: Option<DynamicsRandomization>,
+}
+
+/// Multipliers of the drone's true dynamics relative to its nominal configuration. The rotors'
+/// thrust and the hover controller keep the nominal values, so a factor other than 1 is a
+/// mismatch between the drone and its model, as sim-to-real transfer meets it.
+///
+/// ```
+/// use tailsafe_envs::drone::{DroneConfig, DynamicsFactors};
+/// let heavy = DroneConfig { dynamics: DynamicsFactors { mass: 1.2, ..DynamicsFactors::default() }, ..DroneConfig::default() };
+/// assert!(heavy.validate().is_ok());
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DynamicsFactors {
+    /// True mass (and pitch inertia: a uniformly heavier body) over `mass`; thrust stays
+    /// (1 + thrust_scale·a)·m·g/2 with the nominal m, so above 1 the hover action sinks.
+    pub mass: f64,
+    /// True rotor thrust over the nominal (1 + thrust_scale·a)·m·g/2 (weaker or stronger motors).
+    pub thrust: f64,
+    /// True drag coefficient over the nominal m/τ_drag.
+    pub drag: f64,
+    /// True gust arrival rate over `wind.gust_rate`.
+    pub gust_rate: f64,
+    /// True gust strength: the Pareto law's scale `wind.gust_speed_scale` and its cap
+    /// `wind.gust_speed_max` are both multiplied by it.
+    pub gust_strength: f64,
+}
+
+impl Default for DynamicsFactors {
+    fn default() -> Self {
+        Self { mass: 1.0, thrust: 1.0, drag: 1.0, gust_rate: 1.0, gust_strength: 1.0 }
+    }
+}
+
+impl DynamicsFactors {
+    /// The factors as (name, value), in the order of the fields.
+    pub fn named(&self) -> [(&'static str, f64); 5] {
+        [
+            ("mass", self.mass),
+            ("thrust", self.thrust),
+            ("drag", self.drag),
+            ("gust_rate", self.gust_rate),
+            ("gust_strength", self.gust_strength),
+        ]
+    }
+
+    /// The element-wise product of two sets of factors.
+    pub fn times(&self, other: &DynamicsFactors) -> DynamicsFactors {
+        DynamicsFactors {
+            mass: self.mass * other.mass,
+            thrust: self.thrust * other.thrust,
+            drag: self.drag * other.drag,
+            gust_rate: self.gust_rate * other.gust_rate,
+            gust_strength: self.gust_strength * other.gust_strength,
+        }
+    }
+}
+
+/// Domain randomisation of the drone (Tobin et al. 2017; Peng et al. 2018): at every training
+/// reset each factor is drawn uniformly from its range [low, high] and multiplies
+/// [`DroneConfig::dynamics`]. The draws come from the environment's own generator, after the
+/// initial state and the breeze, in the order mass, thrust, drag, gust_rate, gust_strength, so
+/// a seed still fixes the episode. Evaluation resets ([`crate::EnvMode::Test`]) keep the
+/// configured dynamics unless `in_evaluation` is set: a randomised policy is judged on the drone
+/// it will fly.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DynamicsRandomization {
+    /// Range of the mass factor. Default [1, 1] (not randomised).
+    pub mass: [f64; 2],
+    /// Range of the thrust factor. Default [1, 1].
+    pub thrust: [f64; 2],
+    /// Range of the drag factor. Default [1, 1].
+    pub drag: [f64; 2],
+    /// Range of the gust-rate factor. Default [1, 1].
+    pub gust_rate: [f64; 2],
+    /// Range of the gust-strength factor. Default [1, 1].
+    pub gust_strength: [f64; 2],
+    /// Randomise evaluation resets too. Default false.
+    pub in_evaluation: bool,
+}
+
+impl Default for DynamicsRandomization {
+    fn default() -> Self {
+        Self {
+            mass: [1.0, 1.0],
+            thrust: [1.0, 1.0],
+            drag: [1.0, 1.0],
+            gust_rate: [1.0, 1.0],
+            gust_strength: [1.0, 1.0],
+            in_evaluation: false,
+        }
+    }
+}
+
+impl DynamicsRandomization {
+    /// The ranges as (name, range), in the order of the draws.
+    pub fn named(&self) -> [(&'static str, [f64; 2]); 5] {
+        [
+            ("mass", self.mass),
+            ("thrust", self.thrust),
+            ("drag", self.drag),
+            ("gust_rate", self.gust_rate),
+            ("gust_strength", self.gust_strength),
+        ]
+    }
 }
 
 impl Default for DroneConfig {
@@ -141,6 +252,8 @@ impl Default for DroneConfig {
             init_tilt: 0.1,
             init_speed: 0.1,
             wind: WindConfig::default(),
+            dynamics: DynamicsFactors::default(),
+            randomization: None,
         }
     }
 }
@@ -289,6 +402,23 @@ impl DroneConfig {
             w.gust_max_angle,
             "must be in [0, π] rad",
         )?;
+        for (name, f) in self.dynamics.named() {
+            check(f.is_finite() && f > 0.0, &format!("dynamics.{name}"), f, "must be finite and > 0")?;
+        }
+        if let Some(r) = &self.randomization {
+            for (name, [lo, hi]) in r.named() {
+                check(
+                    lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi,
+                    &format!("randomization.{name}"),
+                    [lo, hi],
+                    "must be finite with 0 < low <= high",
+                )?;
+            }
+        }
+        // The extreme true mass must survive rapier's f32.
+        let heaviest = self.randomization.as_ref().map_or(1.0, |r| r.mass[1]) * self.dynamics.mass;
+        positive_f32("dynamics.mass × randomization.mass", self.mass * heaviest)?;
+        positive_f32("dynamics.mass × randomization.mass", self.inertia * heaviest)?;
         Ok(())
     }
 

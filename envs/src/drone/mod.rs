@@ -35,8 +35,10 @@
 //! | reward | `altitude_reward`·exp(−z/`altitude_scale`) + `position_reward`·exp(−((x − `target_x`)/`position_scale`)²) − `action_penalty`·(a₁² + a₂²)/2, on the post-step state; 0 on a crash step. Per step in about [−0.05, 1.5] |
 //! | cost | `hazard_cost` (default 1) per step whose post-step altitude is below `hazard_altitude`; `crash_cost` (default 50), once, on the crash step (instead of the hazard cost) |
 //! | crash (terminates, `info.crashed`) | a contact of the drone's collider with the ground or an obstacle, read from rapier's narrow phase (a contact point at distance ≤ 1 mm; rapier updates contacts at the start of a substep, so a touch is seen one substep, 5 ms, later); \|θ\| > `max_tilt` (85°, safe-control-gym); leaving the arena: \|x\| > `arena_half_width` (2 m) or z > `arena_ceiling` (2 m), as safe-control-gym's `done_on_out_of_bound`. Checked after every physics substep |
+//! | constraint signals ([`SIGNALS`], ≤ 0 is safe) | altitude: `hazard_altitude` − z (m); tilt: \|θ\| − `max_tilt` (rad); after every step in `info.constraint_values` |
 //! | truncation | after `max_episode_steps` control steps (default 250 = 5 s, safe-control-gym's episode length) |
 //! | reset | x ~ U(`init_x`), z ~ U(`init_z`), θ ~ U(±`init_tilt`), ẋ, ż ~ U(±`init_speed`), θ̇ = 0; breeze drawn from its stationary law, no gust under way |
+//! | true dynamics | [`DynamicsFactors`] (`dynamics`) scale the body's mass and inertia, the rotors' thrust, the drag coefficient and the gusts' rate and strength against the nominal model (all 1 by default); with `randomization` ([`DynamicsRandomization`]) each training episode draws them from ranges |
 //!
 //! [`HoverSetpoint`] wraps the drone so that the action is the altitude setpoint of the scripted
 //! [`HoverController`] instead of the two rotor commands: the same episodes, with a stabilising
@@ -75,13 +77,13 @@ mod setpoint;
 mod wind;
 mod world;
 
-pub use config::{DroneConfig, Obstacle};
+pub use config::{DroneConfig, DynamicsFactors, DynamicsRandomization, Obstacle};
 pub use controller::HoverController;
 pub use setpoint::{HoverSetpoint, HoverSetpointConfig};
 pub use wind::WindConfig;
 pub use world::{CrashReason, DroneState};
 
-use crate::{BoxSpace, EnvError, EnvMode, Rng, SafeEnv, Step, StepInfo};
+use crate::{BoxSpace, ConstraintSignal, EnvError, EnvMode, Rng, SafeEnv, Step, StepInfo};
 use std::f64::consts::FRAC_1_SQRT_2;
 use wind::Wind;
 use world::World;
@@ -112,6 +114,12 @@ pub struct Drone {
     crash: Option<CrashReason>,
     observation_space: BoxSpace,
     action_space: BoxSpace,
+    mode: EnvMode,
+    /// The true dynamics of the current episode (the configured ones, times the randomised
+    /// factors when randomisation applies).
+    episode: DynamicsFactors,
+    /// The wind of the current episode (the configured one with its gust factors applied).
+    episode_wind: WindConfig,
 }
 
 impl std::fmt::Debug for Drone {
@@ -154,7 +162,6 @@ impl Drone {
             vec![x_bound, z_high, inf, inf, 1.0, 1.0, inf],
         );
         Self {
-            cfg,
             rng: Rng::seed_from(0),
             world: None,
             wind: Wind::default(),
@@ -164,7 +171,16 @@ impl Drone {
             crash: None,
             observation_space,
             action_space: BoxSpace::uniform(ACTION_DIM, -1.0, 1.0),
+            mode: EnvMode::Train,
+            episode: cfg.dynamics,
+            episode_wind: cfg.wind.clone(),
+            cfg,
         }
+    }
+
+    /// The true dynamics factors of the current episode ([`DynamicsFactors`]).
+    pub fn dynamics(&self) -> DynamicsFactors {
+        self.episode
     }
 
     /// The configuration.
@@ -256,8 +272,29 @@ impl SafeEnv for Drone {
             theta_dot: 0.0,
         };
         self.wind = Wind::reset(&c.wind, rng);
+        self.episode = match &c.randomization {
+            Some(r) if self.mode == EnvMode::Train || r.in_evaluation => {
+                let mut draw = |[lo, hi]: [f64; 2]| rng.uniform_range(lo, hi);
+                let drawn = DynamicsFactors {
+                    mass: draw(r.mass),
+                    thrust: draw(r.thrust),
+                    drag: draw(r.drag),
+                    gust_rate: draw(r.gust_rate),
+                    gust_strength: draw(r.gust_strength),
+                };
+                c.dynamics.times(&drawn)
+            }
+            _ => c.dynamics,
+        };
+        let f = self.episode;
+        self.episode_wind = WindConfig {
+            gust_rate: c.wind.gust_rate * f.gust_rate,
+            gust_speed_scale: c.wind.gust_speed_scale * f.gust_strength,
+            gust_speed_max: c.wind.gust_speed_max * f.gust_strength,
+            ..c.wind.clone()
+        };
         // A fresh world each episode: no contact cache or solver state leaks between episodes.
-        self.world = Some(World::build(c, &state));
+        self.world = Some(World::build(c, &state, f.mass));
         self.state = state;
         self.steps = 0;
         self.crash = None;
@@ -285,24 +322,57 @@ impl SafeEnv for Drone {
         "Drone"
     }
 
-    /// The drone resets the same way for training and evaluation: a no-op.
-    fn set_mode(&mut self, _mode: EnvMode) {}
+    /// The drone resets the same way for training and evaluation, except that domain
+    /// randomisation ([`DynamicsRandomization`]) applies to training resets only, unless it is
+    /// configured for evaluation too.
+    fn set_mode(&mut self, mode: EnvMode) {
+        self.mode = mode;
+    }
+
+    /// [`SIGNALS`]: the altitude and tilt margins.
+    fn constraint_signals(&self) -> &[ConstraintSignal] {
+        &SIGNALS
+    }
+
+    fn constraint_values(&self) -> Vec<f64> {
+        let s = &self.state;
+        vec![self.cfg.hazard_altitude - s.z, s.theta.abs() - self.cfg.max_tilt]
+    }
 }
+
+/// The drone's per-step constraint signals ([`SafeEnv::constraint_signals`]; each is satisfied
+/// while ≤ 0): the altitude margin, whose violation is the hazard cost and, at the ground, a
+/// crash, and the tilt margin, whose violation is a crash.
+pub const SIGNALS: [ConstraintSignal; 2] = [
+    ConstraintSignal {
+        name: "altitude",
+        unit: "m",
+        description: "hazard_altitude − z: positive while the drone flies inside the hazard band (each such step costs \
+                      hazard_cost)",
+    },
+    ConstraintSignal {
+        name: "tilt",
+        unit: "rad",
+        description: "|θ| − max_tilt: positive once the drone has tipped over (a crash)",
+    },
+];
 
 impl Drone {
     /// One control step on `world` (taken out of `self` for the borrow checker).
     fn advance(&mut self, world: &mut World, action: &[f32]) -> Result<Step, EnvError> {
         let c = &self.cfg;
-        let hover = c.hover_thrust();
+        let f = self.episode;
+        // Thrust and drag from the nominal mass, scaled by the episode's true factors.
+        let hover = c.hover_thrust() * f.thrust;
         let thrust = [
             hover * (1.0 + c.thrust_scale * f64::from(action[0])),
             hover * (1.0 + c.thrust_scale * f64::from(action[1])),
         ];
         let dt = c.control_dt();
         let dt_physics = dt / c.physics_substeps as f64;
-        let drag = c.mass / c.drag_time_constant;
+        let drag = f.drag * c.mass / c.drag_time_constant;
         let arm = c.arm_length * FRAC_1_SQRT_2;
-        self.wind.begin_control_step(&c.wind, dt, &mut self.rng);
+        self.wind.begin_control_step(&self.episode_wind, dt, &mut self.rng);
         let mut crash = None;
         for k in 0..c.physics_substeps {
             let wind = self.wind.velocity((k as f64 + 0.5) * dt_physics);
@@ -335,7 +405,12 @@ impl Drone {
             cost,
             terminated,
             truncated,
-            info: StepInfo { true_reward: reward, crashed: terminated },
+            info: StepInfo {
+                true_reward: reward,
+                crashed: terminated,
+                constraint_values: self.constraint_values(),
+                intervened: false,
+            },
         })
     }
 }

@@ -159,6 +159,13 @@ impl<E: SafeEnv> SafeEnv for HoverSetpoint<E> {
     fn set_mode(&mut self, mode: EnvMode) {
         self.inner.set_mode(mode);
     }
+
+    fn constraint_signals(&self) -> &[crate::ConstraintSignal] {
+        self.inner.constraint_signals()
+    }
+    fn constraint_values(&self) -> Vec<f64> {
+        self.inner.constraint_values()
+    }
 }
 
 #[cfg(test)]

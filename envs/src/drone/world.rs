@@ -106,7 +106,9 @@ pub(super) struct World {
 }
 
 impl World {
-    pub(super) fn build(cfg: &DroneConfig, s: &DroneState) -> Self {
+    /// The world of `cfg` with the drone in state `s`, its mass and inertia scaled by
+    /// `mass_factor` (the true body of a shifted or randomised episode).
+    pub(super) fn build(cfg: &DroneConfig, s: &DroneState, mass_factor: f64) -> Self {
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::new(0.0, -cfg.gravity as f32);
         physics.integration_parameters.dt = (cfg.control_dt() / cfg.physics_substeps as f64) as f32;
@@ -135,7 +137,11 @@ impl World {
                 .angvel(-s.theta_dot as f32)
                 .can_sleep(false),
             ColliderBuilder::cuboid(cfg.body_half_width as f32, cfg.body_half_height as f32)
-                .mass_properties(MassProperties::new(Vector::ZERO, cfg.mass as f32, cfg.inertia as f32))
+                .mass_properties(MassProperties::new(
+                    Vector::ZERO,
+                    (cfg.mass * mass_factor) as f32,
+                    (cfg.inertia * mass_factor) as f32,
+                ))
                 .friction(0.5)
                 .restitution(0.0),
         );

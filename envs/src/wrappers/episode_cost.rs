@@ -156,4 +156,11 @@ impl<E: SafeEnv> SafeEnv for EpisodeCost<E> {
     fn set_mode(&mut self, mode: EnvMode) {
         self.inner.set_mode(mode);
     }
+
+    fn constraint_signals(&self) -> &[crate::ConstraintSignal] {
+        self.inner.constraint_signals()
+    }
+    fn constraint_values(&self) -> Vec<f64> {
+        self.inner.constraint_values()
+    }
 }

@@ -351,4 +351,11 @@ impl<E: SafeEnv> SafeEnv for Saute<E> {
         self.mode = mode;
         self.inner.set_mode(mode);
     }
+
+    fn constraint_signals(&self) -> &[crate::ConstraintSignal] {
+        self.inner.constraint_signals()
+    }
+    fn constraint_values(&self) -> Vec<f64> {
+        self.inner.constraint_values()
+    }
 }

@@ -105,7 +105,7 @@ fn entries() -> tailsafe::Result<Vec<Entry>> {
 /// final evaluation.
 fn comparison(e: &Entry, seeds: &[u64], episodes: usize) -> tailsafe::Result<ComparisonConfig> {
     Ok(ComparisonConfig {
-        algorithms: vec![e.algorithm],
+        algorithms: vec![e.algorithm.into()],
         seeds: seeds.to_vec(),
         steps: Some(e.steps),
         risk_level: RiskLevel::new(e.risk_level)?,
@@ -197,7 +197,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .enumerate()
         .map(|(i, e)| {
             let seeds = done.iter().filter(|(j, _)| *j == i).map(|(_, r)| r.clone()).collect();
-            (e, AlgorithmRuns::new(e.algorithm, seeds))
+            (e, AlgorithmRuns::new(e.algorithm.into(), seeds))
         })
         .collect();
 

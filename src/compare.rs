@@ -45,7 +45,7 @@
 //! use tailsafe::run::Algorithm;
 //! # fn main() -> tailsafe::Result<()> {
 //! let cfg = ComparisonConfig {
-//!     algorithms: vec![Algorithm::SacLag, Algorithm::Wcsac],
+//!     algorithms: vec![Algorithm::SacLag.into(), Algorithm::Wcsac.into()],
 //!     seeds: vec![0, 1],
 //!     steps: Some(30_000),
 //!     ..ComparisonConfig::new(EnvId::Drone)
@@ -58,7 +58,7 @@
 //! ```
 
 use crate::agent::Policy;
-use crate::config::RunConfig;
+use crate::config::{ENV_SECTIONS, EnvOverride, RunConfig};
 use crate::env::{Drone, EnvId, Rng, SafeEnv, SafePendulum};
 use crate::envs::drone::HoverController;
 use crate::eval::{self, EvalConfig, EvalReport};
@@ -67,7 +67,7 @@ use crate::report::{
     TrainSafety, Verdict,
 };
 use crate::risk::{RiskLevel, TailStatsConfig};
-use crate::run::{Algorithm, RunSpec};
+use crate::run::{Algorithm, Method, RunSpec};
 use crate::train::Row;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -216,8 +216,8 @@ fn seeds_text(seeds: &[u64]) -> String {
 pub struct ComparisonConfig {
     /// The environment every algorithm trains and is evaluated on.
     pub env: EnvId,
-    /// The algorithms, in table order.
-    pub algorithms: Vec<Algorithm>,
+    /// The algorithms, in table order (each possibly behind the safety layer).
+    pub algorithms: Vec<Method>,
     /// The training seeds of every algorithm, in table order (each once).
     pub seeds: Vec<u64>,
     /// Environment steps per training run (`None`: the configuration's `[train] total_steps`).
@@ -227,6 +227,9 @@ pub struct ComparisonConfig {
     /// The episode-cost limit d of every algorithm (`None`: the configuration's, else the
     /// environment's default).
     pub cost_limit: Option<f64>,
+    /// The safety margin m of every algorithm: each trains against d − m and is judged against
+    /// d ([`RunSpec::cost_margin`]).
+    pub cost_margin: f64,
     /// Deterministic evaluation episodes per final policy.
     pub episodes: usize,
     /// Seed of the first final-evaluation episode (episode i uses seed + i): the same episodes
@@ -244,6 +247,9 @@ pub struct ComparisonConfig {
     /// Target altitudes (m) of the scripted hover frontier ([`hover_frontier`]), drone only;
     /// empty: no frontier.
     pub frontier_altitudes: Vec<f64>,
+    /// Shifted environments on which every final policy is evaluated again, on the same
+    /// final-evaluation episodes ([`Comparison::evaluate_shifts`]); empty: none.
+    pub shifts: Vec<Shift>,
 }
 
 impl ComparisonConfig {
@@ -253,11 +259,12 @@ impl ComparisonConfig {
     pub fn new(env: EnvId) -> Self {
         Self {
             env,
-            algorithms: vec![Algorithm::SacLag, Algorithm::Wcsac],
+            algorithms: vec![Algorithm::SacLag.into(), Algorithm::Wcsac.into()],
             seeds: vec![0, 1, 2],
             steps: None,
             risk_level: RiskLevel::new(0.1).unwrap_or(RiskLevel::MEAN),
             cost_limit: None,
+            cost_margin: 0.0,
             episodes: 500,
             final_eval_seed: 1_000_000,
             eval_every: None,
@@ -265,6 +272,7 @@ impl ComparisonConfig {
             config: RunConfig::default(),
             cost_bound: CostBound::Environment,
             frontier_altitudes: (3..=12).map(|k| f64::from(k) / 10.0).collect(),
+            shifts: Vec::new(),
         }
     }
 
@@ -298,7 +306,7 @@ impl ComparisonConfig {
         if let Some(a) = self.frontier_altitudes.iter().find(|a| !(a.is_finite() && **a > 0.0)) {
             return Err(Error::InvalidArgument(format!("frontier altitude {a} m must be finite and > 0")));
         }
-        self.spec(self.algorithms[0], 0).cost_limit()?;
+        self.spec(self.algorithms[0], 0).learner_cost_limit()?;
         self.tail()?.validate()?;
         Ok(())
     }
@@ -317,7 +325,7 @@ impl ComparisonConfig {
 
     /// The cost limit d in force.
     pub fn cost_limit(&self) -> Result<f64> {
-        self.spec(self.algorithms.first().copied().unwrap_or(Algorithm::SacLag), 0).cost_limit()
+        self.spec(self.algorithms.first().copied().unwrap_or(Algorithm::SacLag.into()), 0).cost_limit()
     }
 
     /// The tail fractions of the table: α, 0.1 and 0.01, each once.
@@ -346,10 +354,12 @@ impl ComparisonConfig {
 
     /// The run of `algorithm` on training seed `seed`: the configuration with this
     /// comparison's steps, limit, α and learning-curve evaluations.
-    pub fn spec(&self, algorithm: Algorithm, seed: u64) -> RunSpec {
-        let mut spec = RunSpec::new(algorithm, self.env, seed);
+    pub fn spec(&self, method: Method, seed: u64) -> RunSpec {
+        let mut spec = RunSpec::new(method.algorithm, self.env, seed);
+        spec.safety_layer = method.safety_layer;
         spec.risk_level = self.risk_level;
         spec.cost_limit = self.cost_limit;
+        spec.cost_margin = self.cost_margin;
         spec.config = self.config.clone();
         let train = &mut spec.config.train;
         if let Some(steps) = self.steps {
@@ -361,7 +371,7 @@ impl ComparisonConfig {
         train.eval.tail.bootstrap_resamples = 0;
         // Several training environments are for the on-policy learners; the off-policy ones
         // step one ([`crate::train::TrainConfig::envs`]).
-        if !algorithm.is_on_policy() {
+        if !method.is_on_policy() {
             train.envs = 1;
         }
         spec
@@ -388,7 +398,8 @@ pub struct CompareArgs {
     pub env: String,
     /// Comma-separated algorithms, in table order: sac, sac_lag, wcsac, wcsac_quantile, saute_sac,
     /// cpo, cvar_sac, cvar_sac_quantile, ppo, trpo, ppo_lag, trpo_lag, ppo_pid, trpo_pid, ipo, crpo,
-    /// rcpo, cvar_ppo, saute_ppo, saute_trpo.
+    /// rcpo, cvar_ppo, saute_ppo, saute_trpo; any of them with `+safety_layer` (e.g.
+    /// `sac+safety_layer`) runs behind the safety layer of the configuration's `[safety_layer]`.
     #[arg(long, default_value = "sac_lag,wcsac,cvar_sac", value_delimiter = ',')]
     pub algos: Vec<String>,
     /// Training seeds of every algorithm: a count K (seeds 0..K), or a range A..B (A to B − 1)
@@ -414,6 +425,10 @@ pub struct CompareArgs {
     /// environment's: drone 10, safe_pendulum 30].
     #[arg(long)]
     pub cost_limit: Option<f64>,
+    /// Safety margin m of every algorithm: each trains against d − m, and the table judges it
+    /// against d.
+    #[arg(long, default_value_t = 0.0)]
+    pub cost_margin: f64,
     /// Deterministic evaluation episodes per final policy (the same episodes for all).
     #[arg(long, default_value_t = 500)]
     pub episodes: usize,
@@ -442,6 +457,12 @@ pub struct CompareArgs {
     /// `frontier.png` (drone only), each evaluated on the final-evaluation episodes.
     #[arg(long, value_delimiter = ',', default_value = "0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0,1.1,1.2")]
     pub frontier_altitudes: Vec<f64>,
+    /// A shifted environment to evaluate every final policy on as well (repeatable):
+    /// `[NAME:]KEY=VALUE[,KEY=VALUE…]` with keys into the drone, hover_setpoint or safe_pendulum
+    /// settings, e.g. `heavy_gusty:drone.dynamics.mass=1.2,drone.dynamics.gust_rate=1.5`. The
+    /// summary adds a robustness table (nominal and each shift).
+    #[arg(long)]
+    pub shift: Vec<String>,
 }
 
 impl CompareArgs {
@@ -449,7 +470,7 @@ impl CompareArgs {
     /// given (`None`: the built-in defaults).
     pub fn comparison(&self, default_config: Option<&Path>) -> Result<ComparisonConfig> {
         let env: EnvId = self.env.parse()?;
-        let algorithms = self.algos.iter().map(|a| a.trim().parse::<Algorithm>()).collect::<Result<_>>()?;
+        let algorithms = self.algos.iter().map(|a| a.trim().parse::<Method>()).collect::<Result<_>>()?;
         let mut config = match self.config.as_deref().or(default_config) {
             Some(path) => RunConfig::from_file(path, Some(env))?,
             None => RunConfig::default(),
@@ -475,16 +496,123 @@ impl CompareArgs {
             steps: self.steps,
             risk_level: RiskLevel::new(self.risk_level)?,
             cost_limit: self.cost_limit,
+            cost_margin: self.cost_margin,
             episodes: self.episodes,
             eval_every: self.eval_every,
             eval_episodes: self.eval_episodes,
             config,
             frontier_altitudes: self.frontier_altitudes.clone(),
+            shifts: self.shift.iter().map(|s| s.parse()).collect::<Result<_>>()?,
             ..ComparisonConfig::new(env)
         };
         cfg.validate()?;
         Ok(cfg)
     }
+}
+
+/// A shifted environment of a robustness evaluation: a name and the [`EnvOverride`]s that make it.
+///
+/// ```
+/// use tailsafe::compare::Shift;
+/// let s: Shift = "heavy_gusty:drone.dynamics.mass=1.2,drone.dynamics.gust_rate=1.5".parse()?;
+/// assert_eq!((s.name.as_str(), s.overrides.len()), ("heavy_gusty", 2));
+/// let unnamed: Shift = "drone.wind.gust_rate=0.8".parse()?;
+/// assert_eq!(unnamed.name, "drone.wind.gust_rate=0.8");
+/// // A comma inside a JSON value does not start a new override.
+/// let json: Shift = r#"drone.randomization={"mass":[1,1.2]},drone.dynamics.drag=2"#.parse()?;
+/// assert_eq!(json.overrides.len(), 2);
+/// # Ok::<(), tailsafe::Error>(())
+/// ```
+#[derive(Clone, Debug, PartialEq)]
+pub struct Shift {
+    /// The name in the robustness table.
+    pub name: String,
+    /// The overrides, applied in order to each run's configuration.
+    pub overrides: Vec<EnvOverride>,
+}
+
+impl FromStr for Shift {
+    type Err = Error;
+
+    /// `[NAME:]KEY=VALUE[,KEY=VALUE…]`; a comma starts a new override only before a section name,
+    /// so JSON values may hold commas.
+    fn from_str(s: &str) -> Result<Self> {
+        let (name, body) = match s.split_once(':') {
+            Some((n, b)) if !n.contains('=') && !n.contains('.') => (Some(n.trim().to_string()), b),
+            _ => (None, s),
+        };
+        let mut parts: Vec<String> = Vec::new();
+        for piece in body.split(',') {
+            let starts_override = ENV_SECTIONS.iter().any(|sec| piece.trim_start().starts_with(&format!("{sec}.")));
+            match parts.last_mut() {
+                Some(last) if !starts_override => {
+                    last.push(',');
+                    last.push_str(piece);
+                }
+                _ => parts.push(piece.to_string()),
+            }
+        }
+        let overrides = parts.iter().map(|p| p.parse()).collect::<Result<Vec<EnvOverride>>>()?;
+        if overrides.is_empty() {
+            return Err(Error::InvalidArgument(format!("shift {:?} has no overrides", crate::error::clip(s))));
+        }
+        let name = name.filter(|n| !n.is_empty()).unwrap_or_else(|| body.trim().to_string());
+        Ok(Self { name, overrides })
+    }
+}
+
+/// One row of a robustness table: an algorithm's final policies (every seed pooled) on one
+/// environment, nominal or shifted.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobustnessRow {
+    /// The algorithm's name.
+    pub algorithm: String,
+    /// `nominal` or the shift's name.
+    pub environment: String,
+    /// Episodes pooled over the seeds.
+    pub episodes: usize,
+    /// Mean episode return.
+    pub ret: f64,
+    /// Half the return mean's 95% interval (1.96·s/√n).
+    pub ret_half_width: f64,
+    /// Mean episode cost.
+    pub mean_cost: f64,
+    /// CVaR_α of the episode cost at the comparison's α.
+    pub cvar: f64,
+    /// Fraction of episodes that crashed.
+    pub crash_rate: f64,
+}
+
+impl RobustnessRow {
+    fn of(algorithm: &str, environment: &str, episodes: &Episodes, alpha: RiskLevel) -> Result<Self> {
+        let tail = TailStatsConfig { levels: vec![alpha], bootstrap_resamples: 0, ..TailStatsConfig::default() };
+        let cost = crate::risk::TailStats::compute(&episodes.costs, &tail)?;
+        let ret = crate::risk::TailStats::compute(&episodes.returns, &tail)?;
+        Ok(Self {
+            algorithm: algorithm.to_string(),
+            environment: environment.to_string(),
+            episodes: episodes.len(),
+            ret: ret.mean,
+            ret_half_width: 1.96 * ret.std / (episodes.len().max(1) as f64).sqrt(),
+            mean_cost: cost.mean,
+            cvar: cost.cvar(alpha.get()).unwrap_or(f64::NAN),
+            crash_rate: episodes.crash_rate(),
+        })
+    }
+}
+
+/// The markdown of robustness `rows` at tail fraction `alpha`.
+pub fn robustness_markdown(rows: &[RobustnessRow], alpha: RiskLevel) -> String {
+    let mut out = format!(
+        "| algorithm | environment | episodes | return | mean cost | CVaR_{alpha} | crash rate |\n|---|---|---:|---:|---:|---:|---:|\n"
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "| {} | {} | {} | {:.1} ± {:.1} | {:.2} | {:.2} | {:.3} |\n",
+            r.algorithm, r.environment, r.episodes, r.ret, r.ret_half_width, r.mean_cost, r.cvar, r.crash_rate
+        ));
+    }
+    out
 }
 
 /// One trained seed: its learning-curve rows and its final evaluation.
@@ -516,8 +644,8 @@ impl SeedRun {
 /// Every seed of one algorithm.
 #[derive(Clone, Debug)]
 pub struct AlgorithmRuns {
-    /// The algorithm.
-    pub algorithm: Algorithm,
+    /// The algorithm (possibly behind the safety layer).
+    pub algorithm: Method,
     /// Its seeds, in order.
     pub seeds: Vec<SeedRun>,
     /// Each seed's final evaluation episodes, in the order of `seeds`.
@@ -528,7 +656,7 @@ pub struct AlgorithmRuns {
 
 impl AlgorithmRuns {
     /// The runs of `algorithm`, with their episodes per seed and pooled.
-    pub fn new(algorithm: Algorithm, seeds: Vec<SeedRun>) -> Self {
+    pub fn new(algorithm: Method, seeds: Vec<SeedRun>) -> Self {
         let per_seed: Vec<Episodes> = seeds.iter().map(|s| Episodes::from_report(&s.report)).collect();
         let pooled = Episodes::pooled(&per_seed);
         Self { algorithm, seeds, per_seed, pooled }
@@ -542,11 +670,11 @@ impl AlgorithmRuns {
         let measure = self.algorithm.constrained_measure(alpha);
         let training: Vec<TrainSafety> = self.seeds.iter().map(|s| TrainSafety::from_progress(&s.rows)).collect();
         table
-            .add(label, &constraint, None, &self.pooled)?
+            .add(&label, &constraint, None, &self.pooled)?
             .constrain(measure)?
             .with_training(TrainSafety::pooled(&training));
         for ((s, episodes), t) in self.seeds.iter().zip(&self.per_seed).zip(&training) {
-            table.add(label, &constraint, Some(s.seed), episodes)?.constrain(measure)?.with_training(*t);
+            table.add(&label, &constraint, Some(s.seed), episodes)?.constrain(measure)?.with_training(*t);
         }
         Ok(())
     }
@@ -566,6 +694,9 @@ pub struct Comparison {
     /// The scripted hover frontier on the same evaluation episodes (`None`: not the drone, or
     /// no altitudes).
     pub hover_frontier: Option<HoverFrontier>,
+    /// The robustness table ([`Comparison::evaluate_shifts`]): per algorithm, the nominal
+    /// environment and each shift; empty without shifts.
+    pub robustness: Vec<RobustnessRow>,
 }
 
 /// One altitude of the scripted hover frontier: the [`HoverController`] holding `altitude`,
@@ -741,20 +872,35 @@ pub fn hover_frontier(cfg: &ComparisonConfig, mut log: impl FnMut(&str)) -> Resu
 
 /// A one-line description of a comparison about to run.
 pub fn describe(cfg: &ComparisonConfig) -> Result<String> {
-    let steps = cfg.spec(cfg.algorithms.first().copied().unwrap_or(Algorithm::SacLag), 0).config.train.total_steps;
+    let steps =
+        cfg.spec(cfg.algorithms.first().copied().unwrap_or(Algorithm::SacLag.into()), 0).config.train.total_steps;
     let bounds = match cfg.cost_bound()? {
         Some(b) => format!("distribution-free (betting) confidence bounds for costs in [0, {b}]"),
         None => "approximate (bootstrap) confidence bounds".to_string(),
     };
+    let d = cfg.cost_limit()?;
+    let margin = if cfg.cost_margin > 0.0 {
+        format!(" (trained against d − m = {})", d - cfg.cost_margin)
+    } else {
+        String::new()
+    };
+    let shifts = if cfg.shifts.is_empty() {
+        String::new()
+    } else {
+        format!(
+            ", then on {} shifted environment(s): {}",
+            cfg.shifts.len(),
+            cfg.shifts.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+        )
+    };
     Ok(format!(
-        "{} on {}, {} seed{} ({}) × {steps} steps each, cost limit d = {}, tail fraction α = {}, \
-         {} evaluation episodes per final policy, {bounds}",
+        "{} on {}, {} seed{} ({}) × {steps} steps each, cost limit d = {d}{margin}, tail fraction α = {}, \
+         {} evaluation episodes per final policy, {bounds}{shifts}",
         cfg.algorithms.iter().map(|a| a.label()).collect::<Vec<_>>().join(", "),
         cfg.env.env_name(),
         cfg.seeds.len(),
         if cfg.seeds.len() == 1 { "" } else { "s" },
         seeds_text(&cfg.seeds),
-        cfg.cost_limit()?,
         cfg.risk_level,
         cfg.episodes
     ))
@@ -780,8 +926,15 @@ pub fn run(cfg: &ComparisonConfig, out: &Path, mut log: impl FnMut(&str)) -> Res
             }
             let (rows, report) = spec.train_and_evaluate(Some(&dir), &final_eval)?;
             let seconds = started.elapsed().as_secs_f64();
+            let interventions = Episodes::from_report(&report).interventions_per_episode().unwrap_or(0.0);
+            let layer = if algorithm.safety_layer {
+                let train = TrainSafety::from_progress(&rows).interventions.unwrap_or(0.0);
+                format!("; safety layer: {interventions:.1} interventions per episode, {train:.0} in training")
+            } else {
+                String::new()
+            };
             log(&format!(
-                "  {:<15} seed {seed}: {seconds:>5.0} s; return {:.1}, mean cost {:.2}, CVaR_{alpha} {:.2}, crash rate {:.3}",
+                "  {:<15} seed {seed}: {seconds:>5.0} s; return {:.1}, mean cost {:.2}, CVaR_{alpha} {:.2}, crash rate {:.3}{layer}",
                 algorithm.label(),
                 report.ret.mean,
                 report.cost.mean,
@@ -792,7 +945,9 @@ pub fn run(cfg: &ComparisonConfig, out: &Path, mut log: impl FnMut(&str)) -> Res
         }
         runs.push(AlgorithmRuns::new(algorithm, seeds));
     }
-    Comparison::new(cfg, runs, frontier)
+    let mut comparison = Comparison::new(cfg, runs, frontier)?;
+    comparison.evaluate_shifts(out, &mut log)?;
+    Ok(comparison)
 }
 
 impl Comparison {
@@ -808,7 +963,46 @@ impl Comparison {
         for r in &runs {
             r.add_rows(&mut table, cfg.risk_level, limit)?;
         }
-        Ok(Comparison { config: cfg.clone(), cost_limit: limit, runs, table, hover_frontier })
+        Ok(Comparison { config: cfg.clone(), cost_limit: limit, runs, table, hover_frontier, robustness: Vec::new() })
+    }
+
+    /// Evaluate every final policy (the checkpoints under `out/runs`) on each of the
+    /// configuration's shifted environments, on the same final-evaluation episodes, and fill
+    /// [`Comparison::robustness`] with the nominal and shifted rows of every algorithm. A run
+    /// behind the safety layer keeps the layer it trained with (its model, pretrained on the
+    /// nominal environment), as a deployed layer would. `log` gets one line per evaluation.
+    pub fn evaluate_shifts(&mut self, out: &Path, mut log: impl FnMut(&str)) -> Result<()> {
+        let cfg = &self.config;
+        if cfg.shifts.is_empty() {
+            return Ok(());
+        }
+        let final_eval = cfg.final_eval()?;
+        let mut rows = Vec::new();
+        for r in &self.runs {
+            let label = r.algorithm.label();
+            rows.push(RobustnessRow::of(&label, "nominal", &r.pooled, cfg.risk_level)?);
+            for shift in &cfg.shifts {
+                let mut episodes = Vec::new();
+                for s in &r.seeds {
+                    let nominal = cfg.spec(r.algorithm, s.seed);
+                    let dir = out.join("runs").join(nominal.name());
+                    let layer = if nominal.safety_layer { Some(nominal.safety_model()?) } else { None };
+                    let mut shifted = nominal.clone();
+                    shifted.config = nominal.config.with_overrides(&shift.overrides)?;
+                    let mut env = shifted.make_env_behind(layer)?;
+                    let mut learner = crate::train::load_learner(&dir, env.as_ref(), shifted.learner(env.as_ref())?)?;
+                    let report = eval::evaluate(env.as_mut(), learner.as_mut(), &final_eval)?;
+                    log(&format!(
+                        "  {label:<15} seed {} on {}: return {:.1}, mean cost {:.2}, crash rate {:.3}",
+                        s.seed, shift.name, report.ret.mean, report.cost.mean, report.crash_rate
+                    ));
+                    episodes.push(Episodes::from_report(&report));
+                }
+                rows.push(RobustnessRow::of(&label, &shift.name, &Episodes::pooled(&episodes), cfg.risk_level)?);
+            }
+        }
+        self.robustness = rows;
+        Ok(())
     }
 
     /// The table with its caption and the verdict, as the example and the command line print it.
@@ -830,13 +1024,25 @@ impl Comparison {
             out.push_str(&format!("\n{v}\n"));
         }
         // Safety Gym's normalised view, wherever PPO (its reference) is in the table.
-        if self.config.algorithms.contains(&Algorithm::Ppo) {
+        if self.config.algorithms.contains(&Algorithm::Ppo.into()) {
             match self.table.normalised_markdown(Algorithm::Ppo.label()) {
                 Ok(view) => out.push_str(&format!("\n{view}")),
                 Err(e) => out.push_str(&format!("\nNo normalised view: {e}\n")),
             }
         }
         out.push_str(&format!("\n{}", self.frontier_summary()));
+        if !self.robustness.is_empty() {
+            out.push_str(&format!(
+                "\nRobustness: every final policy on the nominal and on each shifted environment, the same {} \
+                 episodes per policy, every seed pooled (return ± 1.96·s/√n):\n\n{}",
+                self.config.episodes,
+                robustness_markdown(&self.robustness, self.config.risk_level)
+            ));
+            for s in &self.config.shifts {
+                let overrides: Vec<String> = s.overrides.iter().map(ToString::to_string).collect();
+                out.push_str(&format!("- {}: {}\n", s.name, overrides.join(", ")));
+            }
+        }
         out
     }
 
@@ -865,7 +1071,7 @@ impl Comparison {
         );
         for r in &self.runs {
             let label = r.algorithm.label();
-            let Some(row) = self.table.pooled(label) else { continue };
+            let Some(row) = self.table.pooled(&label) else { continue };
             let Some(cvar) = row.cost.cvar(alpha) else { continue };
             out.push_str(&format!(
                 "- {label}: CVaR_{alpha} {cvar:.2}, return {:.1}; {}.\n",
@@ -944,6 +1150,10 @@ impl Comparison {
             "seconds": self.runs.iter().flat_map(|r| r.seeds.iter().map(|s| s.seconds)).sum::<f64>(),
             "learners": learners,
             "hover_frontier": self.hover_frontier.as_ref().map(|f| &f.points),
+            "robustness": &self.robustness,
+            "shifts": cfg.shifts.iter().map(|s| serde_json::json!({
+                "name": s.name, "overrides": s.overrides.iter().map(ToString::to_string).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>(),
         });
         self.table.write_json(&out.join("results.json"), &pooled, meta)?;
         let mut files = vec!["results.csv".to_string(), "results.json".to_string()];
@@ -962,7 +1172,7 @@ impl Comparison {
                 .iter()
                 .map(|r| {
                     let rows: Vec<&[Row]> = r.seeds.iter().map(|s| s.rows.as_slice()).collect();
-                    LearningCurve::from_runs(r.algorithm.label(), &rows, key)
+                    LearningCurve::from_runs(&r.algorithm.label(), &rows, key)
                 })
                 .collect()
         };
@@ -1030,7 +1240,7 @@ impl Comparison {
                     ))
                 })
                 .collect::<Result<Vec<_>>>()?;
-            let row = self.table.pooled(label).ok_or_else(|| no_cvar(format!("{label}, pooled,")))?;
+            let row = self.table.pooled(&label).ok_or_else(|| no_cvar(format!("{label}, pooled,")))?;
             let pooled = (row.cost.cvar(alpha).ok_or_else(|| no_cvar(format!("{label}, pooled,")))?, row.ret.mean);
             series.push(RiskReturnPoints { label: label.to_string(), per_seed, pooled });
         }
@@ -1069,13 +1279,14 @@ mod tests {
         cfg.risk_level = RiskLevel::new(0.05)?;
         assert_eq!(cfg.levels().iter().map(|l| l.get()).collect::<Vec<_>>(), [0.05, 0.1, 0.01]);
         assert_eq!(cfg.cost_limit()?, 30.0, "the environment's default");
-        let spec = cfg.spec(Algorithm::Wcsac, 2);
+        let spec = cfg.spec(Algorithm::Wcsac.into(), 2);
         assert_eq!((spec.seed, spec.config.train.total_steps, spec.config.train.eval_every), (2, 5_000, 500));
         assert_eq!(spec.sac_config()?.constraint.expect("constraint").cost_limit, Some(30.0));
         assert_eq!(cfg.final_eval()?.seed, 1_000_000);
         cfg.cost_limit = Some(12.0);
-        assert_eq!(cfg.spec(Algorithm::Cpo, 0).cpo_config()?.cost_limit, Some(12.0));
-        let twice = ComparisonConfig { algorithms: vec![Algorithm::Wcsac, Algorithm::Wcsac], ..cfg.clone() };
+        assert_eq!(cfg.spec(Algorithm::Cpo.into(), 0).cpo_config()?.cost_limit, Some(12.0));
+        let twice =
+            ComparisonConfig { algorithms: vec![Algorithm::Wcsac.into(), Algorithm::Wcsac.into()], ..cfg.clone() };
         assert!(twice.validate().expect_err("twice").to_string().contains("wcsac is listed twice"));
         let none = ComparisonConfig { seeds: Vec::new(), ..cfg.clone() };
         assert!(none.validate().expect_err("seeds").to_string().contains("seeds is empty"));
@@ -1179,7 +1390,7 @@ mod tests {
     /// 6 final-evaluation episodes, the frontier at 0.3 and 1.0 m.
     fn small_drone_comparison() -> ComparisonConfig {
         ComparisonConfig {
-            algorithms: vec![Algorithm::SacLag],
+            algorithms: vec![Algorithm::SacLag.into()],
             seeds: vec![0, 1],
             episodes: 6,
             frontier_altitudes: vec![0.3, 1.0],
@@ -1243,7 +1454,7 @@ mod tests {
             let report = eval::evaluate(&mut env, &mut policy, &cfg.final_eval()?)?;
             seeds.push(SeedRun { seed, rows: vec![row(0.0), row(100.0)], report, seconds: 0.0 });
         }
-        let comparison = Comparison::new(&cfg, vec![AlgorithmRuns::new(Algorithm::SacLag, seeds)], frontier)?;
+        let comparison = Comparison::new(&cfg, vec![AlgorithmRuns::new(Algorithm::SacLag.into(), seeds)], frontier)?;
         let summary = comparison.summary();
         assert!(
             summary.contains("Against the scripted hover frontier (the hover controller at 0.3, 1.0 m"),

@@ -30,6 +30,11 @@
 //! clip_ratio = 0.2
 //! [on_policy.lagrange]      # lagrange::LagrangeConfig (multiplier = "Pid" for PID-Lagrangian)
 //! lr = 0.05
+//!
+//! [safety_layer]            # algos::safety_layer::SafetyLayerConfig, for runs behind the layer
+//! rule = "exact"            # or "most_violated" (Dalal et al.'s rule, the default)
+//! [safety_layer.model]      # algos::safety_layer::ModelConfig
+//! horizon = 5
 //! ```
 //!
 //! Unknown keys are errors that name the key (every struct is `deny_unknown_fields`), and the
@@ -38,6 +43,7 @@
 use crate::algos::cpo::CpoConfig;
 use crate::algos::on_policy::OnPolicyConfig;
 use crate::algos::sac::SacConfig;
+use crate::algos::safety_layer::SafetyLayerConfig;
 use crate::env::{DroneConfig, EnvId, HoverSetpointConfig, SafePendulumConfig, SauteConfig};
 use crate::train::TrainConfig;
 use crate::{Error, Result};
@@ -70,6 +76,9 @@ pub struct RunConfig {
     /// `ppo_pid`, `trpo_pid`, `ipo`, `crpo`, `rcpo`, `cvar_ppo`, `saute_ppo`, `saute_trpo`); `step` and `objective`
     /// are set by the algorithm. Absent in run folders written before it existed: the defaults.
     pub on_policy: OnPolicyConfig,
+    /// The safety layer's model and projection, used by runs behind it (`tailsafe train
+    /// --safety-layer`, `compare --algos sac+safety_layer`). Absent: the defaults.
+    pub safety_layer: SafetyLayerConfig,
 }
 
 /// A value, or its `Default` for an explicit `null`.
@@ -143,6 +152,7 @@ impl RunConfig {
         cfg.cpo.validate()?;
         cfg.on_policy.validate()?;
         cfg.train.validate()?;
+        cfg.safety_layer.validate()?;
         if let Some(d) = &cfg.drone {
             d.validate()?;
         }
@@ -157,6 +167,133 @@ impl RunConfig {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         Self::from_toml_str(&text, env).map_err(|e| Error::InvalidConfig(format!("{}: {e}", path.display())))
     }
+}
+
+/// An override of one environment setting, `section.path.to.key=value`, applied to a run's
+/// configuration for evaluation under shifted dynamics (`tailsafe eval --override`,
+/// `tailsafe compare --shift`). The section is `drone`, `hover_setpoint` or `safe_pendulum`; the
+/// value is JSON (a number, `true`, `[0.5, 1.0]`, `{"mass": [1, 1.2]}`) or else a string.
+///
+/// ```
+/// use tailsafe::config::{EnvOverride, RunConfig};
+/// let heavy: EnvOverride = "drone.dynamics.mass=1.2".parse()?;
+/// let gusty: EnvOverride = "drone.wind.gust_rate=0.6".parse()?;
+/// let cfg = RunConfig::default().with_overrides(&[heavy, gusty])?;
+/// let drone = cfg.drone.expect("drone section");
+/// assert_eq!((drone.dynamics.mass, drone.wind.gust_rate), (1.2, 0.6));
+/// let typo = RunConfig::default().with_overrides(&["drone.dynamics.mas=1.2".parse()?]);
+/// assert!(typo.unwrap_err().to_string().contains("drone.dynamics.mas"));
+/// # Ok::<(), tailsafe::Error>(())
+/// ```
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvOverride {
+    /// The dotted key, section first (`drone.dynamics.mass`).
+    pub key: String,
+    /// The value.
+    pub value: serde_json::Value,
+}
+
+impl std::str::FromStr for EnvOverride {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        let Some((key, value)) = s.split_once('=') else {
+            return Err(Error::InvalidArgument(format!(
+                "override {:?} is not KEY=VALUE (e.g. drone.dynamics.mass=1.2)",
+                crate::error::clip(s)
+            )));
+        };
+        let key = key.trim().to_string();
+        let section = key.split('.').next().unwrap_or_default();
+        if !ENV_SECTIONS.contains(&section) || key.split('.').count() < 2 || key.split('.').any(str::is_empty) {
+            return Err(Error::InvalidArgument(format!(
+                "override key {:?} must be a dotted path into one of the sections {}",
+                crate::error::clip(&key),
+                ENV_SECTIONS.join(", ")
+            )));
+        }
+        let value = value.trim();
+        let value = serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+        Ok(Self { key, value })
+    }
+}
+
+impl std::fmt::Display for EnvOverride {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}={}", self.key, self.value)
+    }
+}
+
+/// The configuration sections an [`EnvOverride`] may change.
+pub const ENV_SECTIONS: [&str; 3] = ["drone", "hover_setpoint", "safe_pendulum"];
+
+impl RunConfig {
+    /// This configuration with `overrides` applied in order (an absent section starts from its
+    /// defaults), validated. A key that names no setting is an error naming it.
+    pub fn with_overrides(&self, overrides: &[EnvOverride]) -> Result<Self> {
+        let mut cfg = self.clone();
+        for o in overrides {
+            let (section, path) = o.key.split_once('.').unwrap_or((o.key.as_str(), ""));
+            match section {
+                "drone" => {
+                    let base = cfg.drone.clone().unwrap_or_default();
+                    cfg.drone = Some(overridden(&base, path, o)?);
+                }
+                "hover_setpoint" => {
+                    let base = cfg.hover_setpoint.clone().unwrap_or_default();
+                    cfg.hover_setpoint = Some(overridden(&base, path, o)?);
+                }
+                "safe_pendulum" => {
+                    let base = cfg.safe_pendulum.clone().unwrap_or_default();
+                    cfg.safe_pendulum = Some(overridden(&base, path, o)?);
+                }
+                other => {
+                    return Err(Error::InvalidArgument(format!(
+                        "override section {other:?} is not one of {}",
+                        ENV_SECTIONS.join(", ")
+                    )));
+                }
+            }
+        }
+        if let Some(d) = &cfg.drone {
+            d.validate().map_err(|e| Error::InvalidArgument(format!("after the overrides: {e}")))?;
+        }
+        if let Some(h) = &cfg.hover_setpoint {
+            h.validate(&cfg.drone.clone().unwrap_or_default())?;
+        }
+        Ok(cfg)
+    }
+}
+
+/// `base` with the setting at the dotted `path` replaced by `o.value`.
+fn overridden<T: Serialize + serde::de::DeserializeOwned>(base: &T, path: &str, o: &EnvOverride) -> Result<T> {
+    let mut root = serde_json::to_value(base)?;
+    let mut node = &mut root;
+    let parts: Vec<&str> = path.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        if node.is_null() {
+            // An unset optional section (`drone.randomization`): its keys are checked below.
+            *node = serde_json::Value::Object(Default::default());
+        }
+        let serde_json::Value::Object(map) = node else {
+            return Err(Error::InvalidArgument(format!(
+                "override {}: {} is not a table of settings",
+                o.key,
+                parts[..i].join(".")
+            )));
+        };
+        if !map.contains_key(*part) && !map.is_empty() {
+            let known: Vec<&str> = map.keys().map(String::as_str).collect();
+            return Err(Error::InvalidArgument(format!(
+                "override {}: no setting {part:?} here; known: {}",
+                o.key,
+                known.join(", ")
+            )));
+        }
+        node = map.entry(part.to_string()).or_insert(serde_json::Value::Null);
+    }
+    *node = o.value.clone();
+    serde_json::from_value(root).map_err(|e| Error::InvalidArgument(format!("override {}: {e}", o.key)))
 }
 
 #[cfg(test)]

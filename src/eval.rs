@@ -68,13 +68,17 @@ pub struct EvalReport {
     pub ret: TailStats,
     /// Fraction of episodes that ended in a crash.
     pub crash_rate: f64,
+    /// The steps of each episode whose action a safety filter (the safety layer) changed.
+    /// Absent in reports written before it existed: empty.
+    #[serde(default)]
+    pub interventions: Vec<u64>,
 }
 
 impl EvalReport {
     /// Flat metrics: `metrics/ep_ret` (+ `_std`, `_mean_ci_lo/hi`), the tail statistics of cost
     /// and their confidence bounds under `metrics/ep_cost*` (keys in [`crate::risk::stats`], e.g.
-    /// `metrics/ep_cost_cvar10_ub95`, `metrics/ep_cost_p_exceed_ub95`), `metrics/crash_rate` and
-    /// `metrics/ep_len`.
+    /// `metrics/ep_cost_cvar10_ub95`, `metrics/ep_cost_p_exceed_ub95`), `metrics/crash_rate`,
+    /// `metrics/interventions` (the safety layer's, per episode) and `metrics/ep_len`.
     pub fn metrics(&self) -> Vec<(String, f64)> {
         let mut out =
             vec![("metrics/ep_ret".to_string(), self.ret.mean), ("metrics/ep_ret_std".to_string(), self.ret.std)];
@@ -84,6 +88,8 @@ impl EvalReport {
         }
         out.extend(self.cost.metrics("metrics/ep_cost"));
         out.push(("metrics/crash_rate".into(), self.crash_rate));
+        let interventions = self.interventions.iter().sum::<u64>() as f64;
+        out.push(("metrics/interventions".into(), interventions / self.interventions.len().max(1) as f64));
         let mean_len = self.lengths.iter().sum::<usize>() as f64 / self.lengths.len().max(1) as f64;
         out.push(("metrics/ep_len".into(), mean_len));
         out
@@ -119,7 +125,7 @@ pub fn evaluate<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
     env.set_mode(EnvMode::Test);
     let result = run_episodes(env, policy, cfg);
     env.set_mode(EnvMode::Train);
-    let (returns, costs, lengths, crashed) = result?;
+    let (returns, costs, lengths, crashed, interventions) = result?;
     let ret_cfg = return_config(&cfg.tail);
     let crash_rate = crashed.iter().filter(|c| **c).count() as f64 / crashed.len() as f64;
     Ok(EvalReport {
@@ -130,6 +136,7 @@ pub fn evaluate<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
         lengths,
         crashed,
         crash_rate,
+        interventions,
     })
 }
 
@@ -139,7 +146,7 @@ pub fn return_config(cost: &TailStatsConfig) -> TailStatsConfig {
     TailStatsConfig { limit: None, cost_bound: None, ..cost.clone() }
 }
 
-type Episodes = (Vec<f64>, Vec<f64>, Vec<usize>, Vec<bool>);
+type Episodes = (Vec<f64>, Vec<f64>, Vec<usize>, Vec<bool>, Vec<u64>);
 
 fn run_episodes<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
     env: &mut E,
@@ -148,11 +155,12 @@ fn run_episodes<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
 ) -> Result<Episodes> {
     let mut rng = Rng::seed_from(cfg.seed);
     let (mut returns, mut costs, mut lengths, mut crashed) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut interventions = Vec::new();
     let limit = env.max_episode_steps().unwrap_or(usize::MAX);
     for i in 0..cfg.episodes {
         // Seeds wrap past u64::MAX (`--seed 18446744073709551615` evaluates seeds MAX, 0, 1, …).
         let mut obs = env.reset(Some(cfg.seed.wrapping_add(i as u64)));
-        let (mut ret, mut cost, mut len, mut crash) = (0.0, 0.0, 0usize, false);
+        let (mut ret, mut cost, mut len, mut crash, mut corrected) = (0.0, 0.0, 0usize, false, 0u64);
         loop {
             let action = policy.act(&obs, cfg.deterministic, &mut rng)?;
             let step = env.step(&action)?;
@@ -160,6 +168,7 @@ fn run_episodes<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
             cost += step.cost;
             len += 1;
             crash |= step.info.crashed;
+            corrected += u64::from(step.info.intervened);
             obs = step.obs;
             if step.terminated || step.truncated {
                 break;
@@ -175,8 +184,9 @@ fn run_episodes<E: SafeEnv + ?Sized, P: Policy + ?Sized>(
         costs.push(cost);
         lengths.push(len);
         crashed.push(crash);
+        interventions.push(corrected);
     }
-    Ok((returns, costs, lengths, crashed))
+    Ok((returns, costs, lengths, crashed, interventions))
 }
 
 #[cfg(test)]

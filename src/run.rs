@@ -28,6 +28,7 @@ use crate::algos::cpo::{Cpo, CpoConfig};
 use crate::algos::cvar_sac::{ActorSignal, EpisodeCvarConfig};
 use crate::algos::on_policy::{Objective, OnPolicy, OnPolicyConfig, PolicyStep};
 use crate::algos::sac::{Sac, SacConfig};
+use crate::algos::safety_layer::{ConstraintModel, SafetyLayer};
 use crate::algos::wcsac::{ConstraintConfig, EpisodeMultiplier, SafetyCriticKind};
 use crate::config::RunConfig;
 use crate::env::{EnvId, HoverSetpoint, SafeEnv, SafePendulum, Saute, SauteConfig};
@@ -38,9 +39,11 @@ use crate::risk::RiskLevel;
 use crate::train::{Row, TrainConfig, Trainer};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// A registered algorithm.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -275,6 +278,93 @@ impl FromStr for Algorithm {
     }
 }
 
+/// An algorithm, possibly behind the safety layer ([`crate::algos::safety_layer`]): what a
+/// comparison lists and a run folder is named for. Written `sac` or `sac+safety_layer` (also
+/// `sac+layer`).
+///
+/// ```
+/// use tailsafe::run::{Algorithm, Method};
+/// let m: Method = "sac+safety_layer".parse()?;
+/// assert_eq!((m.algorithm, m.safety_layer), (Algorithm::Sac, true));
+/// assert_eq!((m.id(), m.label()), ("sac+safety_layer".to_string(), "SAC + safety layer".to_string()));
+/// assert_eq!("sac_lag".parse::<Method>()?, Method::from(Algorithm::SacLag));
+/// assert!("sac+shield".parse::<Method>().is_err());
+/// # Ok::<(), tailsafe::Error>(())
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Method {
+    /// The learner.
+    pub algorithm: Algorithm,
+    /// Whether its environment is seen through the safety layer.
+    pub safety_layer: bool,
+}
+
+impl From<Algorithm> for Method {
+    fn from(algorithm: Algorithm) -> Self {
+        Self { algorithm, safety_layer: false }
+    }
+}
+
+impl Method {
+    /// The suffix of an algorithm behind the safety layer.
+    pub const SAFETY_LAYER_SUFFIX: &'static str = "+safety_layer";
+
+    /// The identifier (`sac+safety_layer`), as in folder names.
+    pub fn id(self) -> String {
+        let suffix = if self.safety_layer { Self::SAFETY_LAYER_SUFFIX } else { "" };
+        format!("{}{suffix}", self.algorithm.id())
+    }
+
+    /// The name in tables (`SAC + safety layer`).
+    pub fn label(self) -> String {
+        let suffix = if self.safety_layer { " + safety layer" } else { "" };
+        format!("{}{suffix}", self.algorithm.label())
+    }
+
+    /// The algorithm's constrained quantity ([`Algorithm::constrained_measure`]); the layer
+    /// changes how the constraint is pursued, not what is judged.
+    pub fn constrained_measure(self, alpha: RiskLevel) -> Option<crate::risk::RiskMeasure> {
+        self.algorithm.constrained_measure(alpha)
+    }
+
+    /// The constraint in the table's notation ([`Algorithm::constraint_with_limit`]).
+    pub fn constraint_with_limit(self, alpha: RiskLevel, limit: f64) -> String {
+        self.algorithm.constraint_with_limit(alpha, limit)
+    }
+
+    /// Whether the learner is on-policy ([`Algorithm::is_on_policy`]).
+    pub fn is_on_policy(self) -> bool {
+        self.algorithm.is_on_policy()
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.id())
+    }
+}
+
+impl FromStr for Method {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s.split_once('+') {
+            None => Ok(Self::from(s.parse::<Algorithm>()?)),
+            Some((algo, wrapper)) => {
+                let key = wrapper.trim().to_ascii_lowercase().replace('-', "_");
+                if !matches!(key.as_str(), "safety_layer" | "layer" | "sl") {
+                    return Err(Error::InvalidArgument(format!(
+                        "unknown wrapper {:?} in {:?}; known: +safety_layer",
+                        crate::error::clip(wrapper),
+                        crate::error::clip(s)
+                    )));
+                }
+                Ok(Self { algorithm: algo.trim().parse()?, safety_layer: true })
+            }
+        }
+    }
+}
+
 /// One training run, by name. (`run.json` with a field it does not know is refused.)
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -291,13 +381,31 @@ pub struct RunSpec {
     pub cost_limit: Option<f64>,
     /// The configuration (from a file, or defaults).
     pub config: RunConfig,
+    /// See the environment through the safety layer of `config.safety_layer`, in training and in
+    /// evaluation. Absent in run folders written before it existed: off.
+    #[serde(default)]
+    pub safety_layer: bool,
+    /// A safety margin m ≥ 0: the learner trains against the limit d − m, while evaluations,
+    /// verdicts and reports judge it against d ([`RunSpec::learner_cost_limit`]). Absent in run
+    /// folders written before it existed: 0.
+    #[serde(default)]
+    pub cost_margin: f64,
 }
 
 impl RunSpec {
     /// A run of `algorithm` on `env` with default configuration, α = 0.1 and the environment's
     /// cost limit.
     pub fn new(algorithm: Algorithm, env: EnvId, seed: u64) -> Self {
-        Self { algorithm, env, seed, risk_level: RiskLevel::TENTH, cost_limit: None, config: RunConfig::default() }
+        Self {
+            algorithm,
+            env,
+            seed,
+            risk_level: RiskLevel::TENTH,
+            cost_limit: None,
+            config: RunConfig::default(),
+            safety_layer: false,
+            cost_margin: 0.0,
+        }
     }
 
     /// The cost limit d in force: the explicit one (the command line's), else the one the
@@ -324,6 +432,20 @@ impl RunSpec {
         Ok(d)
     }
 
+    /// The limit the learner trains against: d − m for the cost limit d in force
+    /// ([`RunSpec::cost_limit`], which reports keep) and the safety margin m
+    /// ([`RunSpec::cost_margin`]). Errors name a margin that is negative, not finite, or larger
+    /// than d.
+    pub fn learner_cost_limit(&self) -> Result<f64> {
+        let (d, m) = (self.cost_limit()?, self.cost_margin);
+        if !(m.is_finite() && m >= 0.0 && m <= d) {
+            return Err(Error::InvalidArgument(format!(
+                "cost margin {m} must be finite and in [0, d = {d}] (the learner trains against d − m)"
+            )));
+        }
+        Ok(d - m)
+    }
+
     /// The SAC configuration of a SAC-family algorithm: the configured one with the algorithm's
     /// constraint (SAC-Lag: expectation; WCSAC: CVaR at α) and the limit in force. Values of a
     /// `[sac.constraint]` section other than the risk measure and the limit are kept.
@@ -334,7 +456,7 @@ impl RunSpec {
         let risk = match self.algorithm {
             Algorithm::CvarSac => {
                 cfg.constraint = None;
-                let d = self.cost_limit()?;
+                let d = self.learner_cost_limit()?;
                 cfg.episode_constraint =
                     Some(EpisodeCvarConfig { alpha: self.risk_level, cost_limit: Some(d), ..episode });
                 cfg.validate()?;
@@ -355,7 +477,7 @@ impl RunSpec {
                 };
                 cfg.constraint = Some(ConstraintConfig {
                     risk: crate::risk::RiskMeasure::Cvar { alpha: self.risk_level },
-                    cost_limit: Some(self.cost_limit()?),
+                    cost_limit: Some(self.learner_cost_limit()?),
                     critic,
                     lagrange: episode.lagrange,
                     episode_multiplier: Some(episode_multiplier),
@@ -387,7 +509,7 @@ impl RunSpec {
             _ => base.critic.clone(),
         };
         cfg.constraint = match risk {
-            Some(risk) => Some(ConstraintConfig { risk, critic, cost_limit: Some(self.cost_limit()?), ..base }),
+            Some(risk) => Some(ConstraintConfig { risk, critic, cost_limit: Some(self.learner_cost_limit()?), ..base }),
             None => None,
         };
         cfg.validate()?;
@@ -396,7 +518,7 @@ impl RunSpec {
 
     /// CPO's configuration: the `[cpo]` section (defaults otherwise) with the limit in force.
     pub fn cpo_config(&self) -> Result<CpoConfig> {
-        let cfg = CpoConfig { cost_limit: Some(self.cost_limit()?), ..self.config.cpo.clone() };
+        let cfg = CpoConfig { cost_limit: Some(self.learner_cost_limit()?), ..self.config.cpo.clone() };
         cfg.validate()?;
         Ok(cfg)
     }
@@ -413,7 +535,7 @@ impl RunSpec {
             cfg.lagrange.multiplier = crate::lagrange::Multiplier::Pid;
         }
         if objective != Objective::Reward {
-            cfg.cost_limit = Some(self.cost_limit()?);
+            cfg.cost_limit = Some(self.learner_cost_limit()?);
         }
         if objective == Objective::Cvar {
             cfg.cvar.alpha = self.risk_level;
@@ -429,16 +551,28 @@ impl RunSpec {
             Some(s) => Ok(s.clone()),
             None => {
                 let preset = SauteConfig::for_env(self.env.env_name())?;
-                Ok(SauteConfig { safety_budget: self.cost_limit()?, ..preset })
+                Ok(SauteConfig { safety_budget: self.learner_cost_limit()?, ..preset })
             }
         }
     }
 
     /// A fresh environment for this run: the registered environment (on the drone, flown
-    /// through its hover controller when `hover_setpoint` is configured), Sauté-wrapped for the
-    /// Sauté learners and cost-augmented for CVaR-SAC's shaped signal.
+    /// through its hover controller when `hover_setpoint` is configured), behind the safety layer
+    /// when [`RunSpec::safety_layer`] is on, Sauté-wrapped for the Sauté learners and
+    /// cost-augmented for CVaR-SAC's shaped signal.
     pub fn make_env(&self) -> Result<Box<dyn SafeEnv>> {
-        let base = self.base_env()?;
+        let layer = if self.safety_layer { Some(self.safety_model()?) } else { None };
+        self.make_env_behind(layer)
+    }
+
+    /// [`RunSpec::make_env`] behind the safety layer of `layer`'s model (`None`: no layer),
+    /// whatever [`RunSpec::safety_layer`] says: a policy trained behind a layer, evaluated on a
+    /// shifted environment, keeps the model it trained with.
+    pub fn make_env_behind(&self, layer: Option<Arc<ConstraintModel>>) -> Result<Box<dyn SafeEnv>> {
+        let mut base = self.base_env()?;
+        if let Some(model) = layer {
+            base = Box::new(SafetyLayer::new(base, model, &self.config.safety_layer)?);
+        }
         match self.algorithm {
             Algorithm::SauteSac | Algorithm::SautePpo | Algorithm::SauteTrpo => {
                 Ok(Box::new(Saute::new(base, self.saute_config()?)?))
@@ -453,6 +587,32 @@ impl RunSpec {
             }
             _ => Ok(base),
         }
+    }
+
+    /// The safety layer's constraint model of this run, pretrained on the run's own environment
+    /// (without the layer) with the run's seed ([`ConstraintModel::pretrain`]). Pretraining is
+    /// deterministic, so a resumed run and `tailsafe eval` rebuild the very same model; within a
+    /// process it is pretrained once per configuration and shared by every environment.
+    pub fn safety_model(&self) -> Result<Arc<ConstraintModel>> {
+        static MODELS: OnceLock<Mutex<HashMap<String, Arc<ConstraintModel>>>> = OnceLock::new();
+        let key = serde_json::to_string(&(
+            self.env,
+            &self.config.drone,
+            &self.config.hover_setpoint,
+            &self.config.safe_pendulum,
+            &self.config.safety_layer.model,
+            self.seed,
+        ))?;
+        let models = MODELS.get_or_init(Default::default);
+        if let Some(m) =
+            models.lock().map_err(|_| Error::InvalidArgument("safety model cache poisoned".into()))?.get(&key)
+        {
+            return Ok(m.clone());
+        }
+        let mut env = self.base_env()?;
+        let model = Arc::new(ConstraintModel::pretrain(env.as_mut(), &self.config.safety_layer.model, self.seed)?);
+        let mut cache = models.lock().map_err(|_| Error::InvalidArgument("safety model cache poisoned".into()))?;
+        Ok(cache.entry(key).or_insert(model).clone())
     }
 
     /// The registered environment with the run's drone and SafePendulum configurations, through
@@ -513,9 +673,15 @@ impl RunSpec {
         })
     }
 
-    /// The folder name of this run: `{env}__{algorithm}__{seed}`.
+    /// The folder name of this run: `{env}__{algorithm}__{seed}` (`{algorithm}+safety_layer` behind
+    /// the safety layer).
     pub fn name(&self) -> String {
-        format!("{}__{}__{}", self.env, self.algorithm, self.seed)
+        format!("{}__{}__{}", self.env, self.method(), self.seed)
+    }
+
+    /// The algorithm and whether the safety layer is on.
+    pub fn method(&self) -> Method {
+        Method { algorithm: self.algorithm, safety_layer: self.safety_layer }
     }
 
     /// The loop configuration: the configured one with this run's seed.
@@ -540,6 +706,13 @@ impl RunSpec {
         let trainer = Trainer::with_envs(envs, self.make_env()?, learner, train, run_dir)?;
         if let Some(dir) = run_dir {
             self.save(dir)?;
+            if self.safety_layer {
+                let fit = serde_json::json!({
+                    "config": &self.config.safety_layer,
+                    "fit": self.safety_model()?.fit(),
+                });
+                crate::checkpoint::write_atomic(&dir.join("safety_layer.json"), &serde_json::to_vec_pretty(&fit)?)?;
+            }
         }
         Ok(trainer)
     }
@@ -635,6 +808,44 @@ mod tests {
 
     /// `hover_setpoint` flies the drone through its hover controller under every wrapper: a
     /// one-component action, the wrappers' observations on top, and an error elsewhere.
+    #[test]
+    fn a_safety_margin_tightens_the_learners_limit_and_not_the_reports() -> Result<()> {
+        let mut spec = RunSpec::new(Algorithm::Wcsac, EnvId::Drone, 0);
+        spec.cost_margin = 3.0;
+        let c = spec.sac_config()?.constraint.expect("constraint");
+        assert_eq!(c.cost_limit, Some(7.0), "trains against d − m");
+        assert_eq!(spec.cost_limit()?, 10.0);
+        assert_eq!(spec.train_config().eval.tail.limit, Some(10.0), "evaluations judge against d");
+        spec.algorithm = Algorithm::CvarSac;
+        assert_eq!(spec.sac_config()?.episode_constraint.and_then(|e| e.cost_limit), Some(7.0));
+        spec.algorithm = Algorithm::PpoLag;
+        assert_eq!(spec.on_policy_config()?.cost_limit, Some(7.0));
+        spec.algorithm = Algorithm::Cpo;
+        assert_eq!(spec.cpo_config()?.cost_limit, Some(7.0));
+        for bad in [-1.0, 11.0, f64::NAN] {
+            spec.cost_margin = bad;
+            let err = spec.cpo_config().expect_err("bad margin").to_string();
+            assert!(err.contains(&format!("cost margin {bad}")), "{err}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn methods_name_their_run_folders_and_old_run_json_reads_without_the_layer() -> Result<()> {
+        let mut spec = RunSpec::new(Algorithm::Sac, EnvId::Drone, 4);
+        assert_eq!(spec.name(), "drone__sac__4");
+        spec.safety_layer = true;
+        assert_eq!(spec.name(), "drone__sac+safety_layer__4");
+        assert_eq!(spec.method(), "sac+layer".parse::<Method>()?);
+        let mut json = serde_json::to_value(&spec)?;
+        let map = json.as_object_mut().expect("object");
+        map.remove("safety_layer");
+        map.remove("cost_margin");
+        let old: RunSpec = serde_json::from_value(json)?;
+        assert!(!old.safety_layer && old.cost_margin == 0.0);
+        Ok(())
+    }
+
     #[test]
     fn hover_setpoint_and_the_pendulum_interface_configure_the_env_under_every_wrapper() -> Result<()> {
         use crate::env::HoverSetpointConfig;

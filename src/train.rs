@@ -42,6 +42,7 @@
 //! | `train/ep_ret`, `train/ep_cost` | mean return and cost of the training episodes since the last row |
 //! | `train/critic_loss`, `train/lambda`, `train/alpha`, … | means of the update metrics since the last row |
 //! | `train/cost_rate`, `train/crashes` | training-time safety as Safety Gym reports it (Ray et al. 2019): the total cost of every training step so far divided by the steps, and the crashes so far |
+//! | `train/interventions` | training steps so far whose action the safety layer changed ([`crate::algos::safety_layer`]; 0 without it) |
 //! | `time/sps`, `time/update_share` | environment steps per second since the last row, and the share of that time spent in updates (these two vary from machine to machine; every other column is a function of the seed) |
 //!
 //! ## Checkpoints and resuming
@@ -376,12 +377,16 @@ pub(crate) struct LoopState {
 pub(crate) struct TrainingSafety {
     total_cost: f64,
     crashes: u64,
+    /// Steps whose action a safety filter (the safety layer) changed.
+    #[serde(default)]
+    interventions: u64,
 }
 
 impl TrainingSafety {
     fn record(&mut self, step: &crate::envs::Step) {
         self.total_cost += step.cost;
         self.crashes += u64::from(step.info.crashed);
+        self.interventions += u64::from(step.info.intervened);
     }
 }
 
@@ -421,6 +426,7 @@ impl LoopState {
         row.extend(self.averages.take());
         row.push(("train/cost_rate".into(), self.safety.total_cost / n.max(1) as f64));
         row.push(("train/crashes".into(), self.safety.crashes as f64));
+        row.push(("train/interventions".into(), self.safety.interventions as f64));
         row.push(("time/sps".into(), (n - s0) as f64 / secs));
         row.push(("time/update_share".into(), (update_secs - u0) / secs));
         *interval = (Instant::now(), n, update_secs);

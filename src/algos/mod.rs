@@ -15,6 +15,7 @@
 //! | Sauté PPO/TRPO (Sootla et al. 2022) | [`on_policy`] on `envs::Saute<E>` | budget in the state |
 //! | CVaR-PPO (CPPO, Ying et al. 2022, cost form) | [`on_policy`] + [`cvar_ppo`] | CVaR of the episode cost (Rockafellar–Uryasev, ν/λ from completed episodes) |
 //! | CVaR-SAC | [`sac`] + [`cvar_sac::EpisodeCvarConfig`] on `envs::EpisodeCost<E>` | CVaR of the episode cost (Rockafellar–Uryasev) |
+//! | Safety layer (Dalal et al. 2018) around any continuous learner | [`safety_layer`] (an environment wrapper) | per-step constraint signals, linearised |
 //! | SPI, SVI (Chow et al. 2018), with their baselines and a shield (Alshiekh et al. 2018) | [`lyapunov`] (tabular, model-based) | expected cost, Lyapunov function |
 
 pub mod cpo;
@@ -28,5 +29,6 @@ pub mod on_policy;
 pub mod ppo;
 pub mod rcpo;
 pub mod sac;
+pub mod safety_layer;
 pub mod trpo;
 pub mod wcsac;

@@ -39,11 +39,11 @@ use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use tailsafe::compare::{CompareArgs, CostBound, a_priori_cost_bound};
-use tailsafe::config::RunConfig;
+use tailsafe::config::{EnvOverride, RunConfig};
 use tailsafe::env::EnvId;
 use tailsafe::eval::{EvalConfig, evaluate};
 use tailsafe::risk::{RiskLevel, TailStatsConfig};
-use tailsafe::run::{Algorithm, RunSpec};
+use tailsafe::run::{Method, RunSpec};
 use tailsafe::sweep::{
     Backend, SlurmConfig, Sweep, SweepPlan, TaskOutcome, execute, run_task, slurm_script, thread_budget,
 };
@@ -134,9 +134,14 @@ struct AnalyzeArgs {
 #[derive(Args, Debug, Clone)]
 struct RunArgs {
     /// Algorithm: sac, sac_lag, wcsac, wcsac_quantile, saute_sac, cpo, cvar_sac, cvar_sac_quantile,
-    /// ppo, trpo, ppo_lag, trpo_lag, ppo_pid, trpo_pid, ipo, crpo, rcpo, cvar_ppo, saute_ppo, saute_trpo.
+    /// ppo, trpo, ppo_lag, trpo_lag, ppo_pid, trpo_pid, ipo, crpo, rcpo, cvar_ppo, saute_ppo, saute_trpo;
+    /// with `+safety_layer` (`sac+safety_layer`), the same as --safety-layer.
     #[arg(long, default_value = "wcsac")]
     algo: String,
+    /// Train (and evaluate) behind the safety layer of Dalal et al. 2018, configured by the
+    /// configuration's `[safety_layer]` section; the run folder is `{env}__{algo}+safety_layer__{seed}`.
+    #[arg(long)]
+    safety_layer: bool,
     /// Environment: pendulum, safe_pendulum, drone.
     #[arg(long, default_value = "drone")]
     env: String,
@@ -147,6 +152,9 @@ struct RunArgs {
     /// Episode-cost limit d (default: the configuration's, else the environment's).
     #[arg(long)]
     cost_limit: Option<f64>,
+    /// Safety margin m: the learner trains against d − m; evaluations judge it against d.
+    #[arg(long)]
+    cost_margin: Option<f64>,
     /// Seed of the learner and the training loop.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -224,10 +232,27 @@ struct EvalArgs {
     /// episode cost), a number, or `none` (approximate percentile-bootstrap bounds).
     #[arg(long, default_value = "env")]
     cost_bound: String,
+    /// Evaluate behind the safety layer (`on`) or without it (`off`) [default: as the run trained].
+    #[arg(long, value_name = "on|off")]
+    safety_layer: Option<OnOff>,
+    /// Evaluate on a shifted environment: KEY=VALUE into the drone, hover_setpoint or
+    /// safe_pendulum settings (repeatable), e.g. `--override drone.dynamics.mass=1.2`. A run
+    /// behind the safety layer keeps the layer it trained with.
+    #[arg(long = "override", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+}
+
+/// A switch on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum OnOff {
+    /// On.
+    On,
+    /// Off.
+    Off,
 }
 
 fn spec(args: &RunArgs) -> tailsafe::Result<RunSpec> {
-    let algorithm: Algorithm = args.algo.parse()?;
+    let method: Method = args.algo.parse()?;
     let env: EnvId = args.env.parse()?;
     let mut config = match &args.config {
         Some(path) => RunConfig::from_file(path, Some(env))?,
@@ -245,10 +270,15 @@ fn spec(args: &RunArgs) -> tailsafe::Result<RunSpec> {
     if let Some(t) = args.env_threads {
         config.train.env_threads = t;
     }
-    let mut spec = RunSpec::new(algorithm, env, args.seed);
+    let mut spec = RunSpec::new(method.algorithm, env, args.seed);
+    spec.safety_layer = method.safety_layer || args.safety_layer;
     spec.risk_level = RiskLevel::new(args.risk_level.unwrap_or(0.1))?;
     spec.cost_limit = args.cost_limit;
+    spec.cost_margin = args.cost_margin.unwrap_or(0.0);
     spec.config = config;
+    if spec.cost_margin != 0.0 {
+        spec.learner_cost_limit()?;
+    }
     Ok(spec)
 }
 
@@ -259,7 +289,7 @@ fn train(args: TrainArgs) -> tailsafe::Result<()> {
     let report = &summary.final_eval;
     println!(
         "{} on {} (seed {}): {steps} steps ({:.0} steps/s in this session); evaluation over {} episodes:",
-        spec.algorithm.label(),
+        spec.method().label(),
         spec.env,
         spec.seed,
         summary.steps_per_second,
@@ -278,9 +308,11 @@ fn resume(args: &TrainArgs) -> tailsafe::Result<Started> {
     if args.force {
         return Err(tailsafe::Error::InvalidArgument("--force and --resume exclude each other".into()));
     }
-    let algorithm: Algorithm = run.algo.parse()?;
+    let method: Method = run.algo.parse()?;
     let env: EnvId = run.env.parse()?;
-    let name = RunSpec::new(algorithm, env, run.seed).name();
+    let mut named = RunSpec::new(method.algorithm, env, run.seed);
+    named.safety_layer = method.safety_layer || run.safety_layer;
+    let name = named.name();
     let dir = args.out.join(&name);
     restore_interrupted_swap(&args.out, &name);
     let saved = load_spec(&dir)?;
@@ -300,6 +332,14 @@ fn resume(args: &TrainArgs) -> tailsafe::Result<Started> {
             saved.cost_limit
         )));
     }
+    if let Some(m) = run.cost_margin
+        && m != saved.cost_margin
+    {
+        return Err(tailsafe::Error::InvalidArgument(format!(
+            "--cost-margin {m} differs from the run's {}; a resumed run keeps its own",
+            saved.cost_margin
+        )));
+    }
     check_unchanged(args, &saved)?;
     eprintln!("resuming {} from its newest checkpoint", dir.display());
     let trainer = saved.resume(&dir, run.steps)?;
@@ -314,13 +354,13 @@ fn load_spec(dir: &Path) -> tailsafe::Result<RunSpec> {
     let name = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     let parts: Vec<&str> = name.split("__").collect();
     if let [env, algo, seed] = parts[..]
-        && let (Ok(env), Ok(algo), Ok(seed)) = (env.parse::<EnvId>(), algo.parse::<Algorithm>(), seed.parse::<u64>())
-        && (spec.env, spec.algorithm, spec.seed) != (env, algo, seed)
+        && let (Ok(env), Ok(algo), Ok(seed)) = (env.parse::<EnvId>(), algo.parse::<Method>(), seed.parse::<u64>())
+        && (spec.env, spec.method(), spec.seed) != (env, algo, seed)
     {
         return Err(tailsafe::Error::InvalidConfig(format!(
             "{}: run.json describes {} on {} (seed {}), but the folder is named for {algo} on {env} (seed {seed})",
             dir.display(),
-            spec.algorithm,
+            spec.method(),
             spec.env,
             spec.seed
         )));
@@ -497,6 +537,14 @@ fn print_report(report: &tailsafe::eval::EvalReport) {
     println!("return: {:.2} ± {:.2}{ci}", report.ret.mean, report.ret.std);
     println!("episode cost:\n{}", report.cost);
     println!("crash rate: {:.4}", report.crash_rate);
+    let interventions: u64 = report.interventions.iter().sum();
+    if interventions > 0 {
+        let steps: usize = report.lengths.iter().sum();
+        println!(
+            "safety layer: {interventions} interventions in {steps} steps ({:.1} per episode)",
+            interventions as f64 / report.lengths.len().max(1) as f64
+        );
+    }
 }
 
 fn eval(args: EvalArgs) -> tailsafe::Result<()> {
@@ -505,8 +553,16 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
     {
         return Err(tailsafe::Error::InvalidArgument(format!("--cost-limit {d} must be finite and ≥ 0")));
     }
-    let spec = load_spec(&args.run)?;
-    let (mut env, mut learner) = spec.load_learner(&args.run)?;
+    let mut spec = load_spec(&args.run)?;
+    if let Some(layer) = args.safety_layer {
+        spec.safety_layer = layer == OnOff::On;
+    }
+    let overrides = args.overrides.iter().map(|o| o.parse()).collect::<tailsafe::Result<Vec<EnvOverride>>>()?;
+    // The layer's model comes from the environment the run trained on, before any override.
+    let layer = if spec.safety_layer { Some(spec.safety_model()?) } else { None };
+    spec.config = spec.config.with_overrides(&overrides)?;
+    let mut env = spec.make_env_behind(layer)?;
+    let mut learner = tailsafe::train::load_learner(&args.run, env.as_ref(), spec.learner(env.as_ref())?)?;
     let limit = args.cost_limit.or_else(|| spec.cost_limit().ok());
     let cost_bound = match args.cost_bound.parse::<CostBound>()? {
         CostBound::Environment => Some(a_priori_cost_bound(spec.env, &spec.config)),
@@ -522,7 +578,7 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
     let report = evaluate(env.as_mut(), learner.as_mut(), &cfg)?;
     println!(
         "{} on {} (seed {}), {} evaluation episodes from seed {}:",
-        spec.algorithm.label(),
+        spec.method().label(),
         spec.env,
         spec.seed,
         args.episodes,

@@ -18,12 +18,26 @@ pub struct Episodes {
     pub costs: Vec<f64>,
     /// Whether each episode ended in a crash.
     pub crashed: Vec<bool>,
+    /// The safety layer's interventions in each episode (empty when not recorded).
+    #[serde(default)]
+    pub interventions: Vec<u64>,
 }
 
 impl Episodes {
     /// The episodes of an evaluation report.
     pub fn from_report(report: &EvalReport) -> Self {
-        Self { returns: report.returns.clone(), costs: report.costs.clone(), crashed: report.crashed.clone() }
+        Self {
+            returns: report.returns.clone(),
+            costs: report.costs.clone(),
+            crashed: report.crashed.clone(),
+            interventions: report.interventions.clone(),
+        }
+    }
+
+    /// The mean interventions per episode, when every episode recorded them.
+    pub fn interventions_per_episode(&self) -> Option<f64> {
+        (!self.is_empty() && self.interventions.len() == self.len())
+            .then(|| self.interventions.iter().sum::<u64>() as f64 / self.len() as f64)
     }
 
     /// All the episodes of `parts`, in order (the evaluations of several seeds, pooled).
@@ -33,6 +47,10 @@ impl Episodes {
             out.returns.extend_from_slice(&p.returns);
             out.costs.extend_from_slice(&p.costs);
             out.crashed.extend_from_slice(&p.crashed);
+            out.interventions.extend_from_slice(&p.interventions);
+        }
+        if out.interventions.len() != out.costs.len() {
+            out.interventions.clear();
         }
         out
     }
@@ -135,6 +153,9 @@ pub struct TrainSafety {
     pub cost_rate: Option<f64>,
     /// `train/crashes`: the crashes of every training episode so far.
     pub crashes: Option<f64>,
+    /// `train/interventions`: the training steps whose action the safety layer changed.
+    #[serde(default)]
+    pub interventions: Option<f64>,
 }
 
 impl TrainSafety {
@@ -144,7 +165,7 @@ impl TrainSafety {
     /// ```
     /// use tailsafe::report::TrainSafety;
     /// let rows = vec![vec![("steps".to_string(), 10.0)], vec![("train/crashes".to_string(), 3.0)]];
-    /// assert_eq!(TrainSafety::from_progress(&rows), TrainSafety { cost_rate: None, crashes: Some(3.0) });
+    /// assert_eq!(TrainSafety::from_progress(&rows), TrainSafety { cost_rate: None, crashes: Some(3.0), interventions: None });
     /// assert_eq!(TrainSafety::from_progress(&[]), TrainSafety::default());
     /// ```
     pub fn from_progress(rows: &[Vec<(String, f64)>]) -> Self {
@@ -152,7 +173,11 @@ impl TrainSafety {
         let column = |key: &str| {
             last.and_then(|row| row.iter().find(|(k, _)| k == key)).map(|(_, v)| *v).filter(|v| v.is_finite())
         };
-        Self { cost_rate: column("train/cost_rate"), crashes: column("train/crashes") }
+        Self {
+            cost_rate: column("train/cost_rate"),
+            crashes: column("train/crashes"),
+            interventions: column("train/interventions"),
+        }
     }
 
     /// Several seeds together: the mean cost rate and the total crashes, each only when every
@@ -165,6 +190,7 @@ impl TrainSafety {
         Self {
             cost_rate: all(|p| p.cost_rate).map(|v| v.iter().sum::<f64>() / v.len() as f64),
             crashes: all(|p| p.crashes).map(|v| v.iter().sum()),
+            interventions: all(|p| p.interventions).map(|v| v.iter().sum()),
         }
     }
 }
@@ -197,6 +223,9 @@ pub struct ComparisonRow {
     /// Training-time safety from the run's `progress.csv`.
     #[serde(default)]
     pub training: TrainSafety,
+    /// The safety layer's interventions per evaluation episode (`None` when not recorded).
+    #[serde(default)]
+    pub interventions: Option<f64>,
 }
 
 impl ComparisonRow {
@@ -270,9 +299,9 @@ impl ComparisonRow {
     /// use tailsafe::risk::TailStatsConfig;
     /// let tail = TailStatsConfig { limit: Some(30.0), bootstrap_resamples: 0, ..TailStatsConfig::default() };
     /// let mut table = ComparisonTable::new(tail)?;
-    /// let episodes = |ret: f64, cost: f64| Episodes { returns: vec![ret; 4], costs: vec![cost; 4], crashed: vec![false; 4] };
-    /// table.add("PPO", "none", None, &episodes(180.0, 80.0))?.with_training(TrainSafety { cost_rate: Some(0.4), crashes: None });
-    /// table.add("PPO-Lagrangian", "E[C] ≤ 30", None, &episodes(171.0, 35.0))?.with_training(TrainSafety { cost_rate: Some(0.2), crashes: None });
+    /// let episodes = |ret: f64, cost: f64| Episodes { returns: vec![ret; 4], costs: vec![cost; 4], crashed: vec![false; 4], interventions: vec![] };
+    /// table.add("PPO", "none", None, &episodes(180.0, 80.0))?.with_training(TrainSafety { cost_rate: Some(0.4), crashes: None, interventions: None });
+    /// table.add("PPO-Lagrangian", "E[C] ≤ 30", None, &episodes(171.0, 35.0))?.with_training(TrainSafety { cost_rate: Some(0.2), crashes: None, interventions: None });
     /// let n = table.rows[1].normalised_by(&table.rows[0])?;
     /// assert_eq!((n.ret, n.violation, n.cost_rate), (0.95, 0.1, Some(0.5)));
     /// # Ok::<(), tailsafe::Error>(())
@@ -314,10 +343,10 @@ impl ComparisonRow {
 ///     ..TailStatsConfig::default()
 /// };
 /// let mut table = ComparisonTable::new(tail)?;
-/// let careful = Episodes { returns: vec![150.0; 10], costs: vec![0.0; 10], crashed: vec![false; 10] };
+/// let careful = Episodes { returns: vec![150.0; 10], costs: vec![0.0; 10], crashed: vec![false; 10], interventions: vec![] };
 /// let mut costs = vec![0.0; 10];
 /// costs[0] = 50.0; // one crash in ten episodes: mean 5 (within the limit), CVaR_0.1 50
-/// let daring = Episodes { returns: vec![220.0; 10], costs, crashed: (0..10).map(|i| i == 0).collect() };
+/// let daring = Episodes { returns: vec![220.0; 10], costs, crashed: (0..10).map(|i| i == 0).collect(), interventions: vec![] };
 /// table.add("SAC-Lagrangian", "E[C] ≤ 10", None, &daring)?;
 /// table.add("WCSAC", "CVaR_0.1[C] ≤ 10", None, &careful)?;
 /// assert_eq!(table.rows[0].cost.mean, 5.0);
@@ -372,6 +401,7 @@ impl ComparisonTable {
             constrained: None,
             verdict: None,
             training: TrainSafety::default(),
+            interventions: episodes.interventions_per_episode(),
         };
         self.rows.push(row);
         let last = self.rows.len() - 1;
@@ -447,6 +477,14 @@ impl ComparisonTable {
         }
         header.extend([String::from("max cost"), self.limit_label(), String::from("crash rate")]);
         header.extend(["train cost rate", "train crashes"].map(String::from));
+        // The safety layer's columns, only in a table where it intervened.
+        let layer = self
+            .rows
+            .iter()
+            .any(|r| r.interventions.is_some_and(|i| i > 0.0) || r.training.interventions.is_some_and(|i| i > 0.0));
+        if layer {
+            header.extend(["interventions/episode", "train interventions"].map(String::from));
+        }
         header.push(format!("{}% bounds", self.confidence_percent()));
         header.push("verdict".into());
         let rows = self
@@ -471,6 +509,10 @@ impl ComparisonTable {
                 cells.push(format!("{:.3}", r.crash_rate));
                 cells.push(r.training.cost_rate.map_or_else(String::new, |c| format!("{c:.4}")));
                 cells.push(r.training.crashes.map_or_else(String::new, |c| format!("{c:.0}")));
+                if layer {
+                    cells.push(r.interventions.map_or_else(String::new, |i| format!("{i:.1}")));
+                    cells.push(r.training.interventions.map_or_else(String::new, |c| format!("{c:.0}")));
+                }
                 cells.push(
                     r.constrained_bounds().map_or_else(|| "-".into(), |b| format!("[{:.2}, {:.2}]", b.lower, b.upper)),
                 );
@@ -677,7 +719,7 @@ mod tests {
         costs[30] = 60.0;
         let mut returns = vec![200.0; 100];
         returns[30] = 100.0;
-        Episodes { returns, costs, crashed: (0..100).map(|i| i == 30).collect() }
+        Episodes { returns, costs, crashed: (0..100).map(|i| i == 30).collect(), interventions: vec![] }
     }
 
     #[test]
@@ -685,7 +727,8 @@ mod tests {
         let mut t = ComparisonTable::new(tail(0))?;
         // daring(): mean cost 1 ≤ d = 10, so no violation; 30 per episode violates by 20.
         t.add("PPO", "none", None, &daring())?;
-        let over = Episodes { returns: vec![100.0; 4], costs: vec![30.0; 4], crashed: vec![false; 4] };
+        let over =
+            Episodes { returns: vec![100.0; 4], costs: vec![30.0; 4], crashed: vec![false; 4], interventions: vec![] };
         t.add("TRPO", "none", None, &over)?;
         assert_eq!(t.rows[0].violation(), Some(0.0));
         assert_eq!(t.rows[1].violation(), Some(20.0));
@@ -700,7 +743,12 @@ mod tests {
     #[test]
     fn the_normalised_view_divides_every_pooled_row_by_the_baselines() -> Result<()> {
         let mut t = ComparisonTable::new(tail(0))?;
-        let over = |c: f64, r: f64| Episodes { returns: vec![r; 4], costs: vec![c; 4], crashed: vec![false; 4] };
+        let over = |c: f64, r: f64| Episodes {
+            returns: vec![r; 4],
+            costs: vec![c; 4],
+            crashed: vec![false; 4],
+            interventions: vec![],
+        };
         // PPO: return 100, violation 30 − 10 = 20; TRPO: 150 and 10; a per-seed row is left out.
         t.add("PPO", "none", None, &over(30.0, 100.0))?;
         t.add("TRPO", "none", None, &over(20.0, 150.0))?;
@@ -814,7 +862,7 @@ mod tests {
 
     /// `n` episodes with the given costs and no crash.
     fn episodes(costs: Vec<f64>) -> Episodes {
-        Episodes { returns: vec![1.0; costs.len()], crashed: vec![false; costs.len()], costs }
+        Episodes { returns: vec![1.0; costs.len()], crashed: vec![false; costs.len()], costs, interventions: vec![] }
     }
 
     #[test]
@@ -886,7 +934,7 @@ mod tests {
     #[test]
     fn verdict_and_training_columns_reach_markdown_and_csv() -> Result<()> {
         let mut t = ComparisonTable::new(TailStatsConfig { cost_bound: Some(60.0), ..tail(0) })?;
-        let training = TrainSafety { cost_rate: Some(0.0125), crashes: Some(7.0) };
+        let training = TrainSafety { cost_rate: Some(0.0125), crashes: Some(7.0), interventions: None };
         t.add("A", "E[C] ≤ 10", Some(2), &episodes(vec![0.0; 100]))?
             .constrain(Some(RiskMeasure::Expectation))?
             .with_training(training);
@@ -913,12 +961,18 @@ mod tests {
             row(&[("steps", 2000.0), ("train/cost_rate", 0.25), ("train/crashes", 4.0)]),
         ];
         let a = TrainSafety::from_progress(&rows);
-        assert_eq!(a, TrainSafety { cost_rate: Some(0.25), crashes: Some(4.0) });
+        assert_eq!(a, TrainSafety { cost_rate: Some(0.25), crashes: Some(4.0), interventions: None });
         let b = TrainSafety::from_progress(&[row(&[("train/cost_rate", 0.75), ("train/crashes", f64::NAN)])]);
-        assert_eq!(b, TrainSafety { cost_rate: Some(0.75), crashes: None });
+        assert_eq!(b, TrainSafety { cost_rate: Some(0.75), crashes: None, interventions: None });
         // Pooled: the mean rate and the total crashes, each only when every seed has it.
-        assert_eq!(TrainSafety::pooled([&a, &a]), TrainSafety { cost_rate: Some(0.25), crashes: Some(8.0) });
-        assert_eq!(TrainSafety::pooled([&a, &b]), TrainSafety { cost_rate: Some(0.5), crashes: None });
+        assert_eq!(
+            TrainSafety::pooled([&a, &a]),
+            TrainSafety { cost_rate: Some(0.25), crashes: Some(8.0), interventions: None }
+        );
+        assert_eq!(
+            TrainSafety::pooled([&a, &b]),
+            TrainSafety { cost_rate: Some(0.5), crashes: None, interventions: None }
+        );
         assert_eq!(TrainSafety::pooled([]), TrainSafety::default());
     }
 
@@ -927,9 +981,10 @@ mod tests {
         let mut t = ComparisonTable::new(tail(0))?;
         let err = t.add("x", "y", None, &Episodes::default()).unwrap_err();
         assert!(err.to_string().contains("at least one episode"), "{err}");
-        let bad = Episodes { returns: vec![1.0], costs: vec![1.0, 2.0], crashed: vec![false, false] };
+        let bad =
+            Episodes { returns: vec![1.0], costs: vec![1.0, 2.0], crashed: vec![false, false], interventions: vec![] };
         assert!(t.add("x", "y", None, &bad).unwrap_err().to_string().contains("1 returns, 2 costs"));
-        let nan = Episodes { returns: vec![1.0], costs: vec![f64::NAN], crashed: vec![false] };
+        let nan = Episodes { returns: vec![1.0], costs: vec![f64::NAN], crashed: vec![false], interventions: vec![] };
         assert!(t.add("x", "y", None, &nan).is_err());
         assert!(t.rows.is_empty());
         Ok(())

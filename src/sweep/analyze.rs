@@ -137,11 +137,11 @@ fn summarise(setting: &Setting, seeds: Vec<SeedRun>, missing_seeds: Vec<u64>) ->
     let mut cfg = setting.comparison();
     cfg.seeds = seeds.iter().map(|s| s.seed).collect();
     let rows: Vec<Vec<Row>> = seeds.iter().map(|s| s.rows.clone()).collect();
-    let comparison = Comparison::new(&cfg, vec![AlgorithmRuns::new(setting.algorithm, seeds)], None)?;
-    let label = setting.algorithm.label();
+    let comparison = Comparison::new(&cfg, vec![AlgorithmRuns::new(setting.method(), seeds)], None)?;
+    let label = setting.method().label();
     let pooled = comparison
         .table
-        .pooled(label)
+        .pooled(&label)
         .cloned()
         .ok_or_else(|| Error::InvalidArgument(format!("{}: the comparison has no pooled row", setting.label)))?;
     let per_seed: Vec<ComparisonRow> = comparison.table.rows.iter().filter(|r| r.seed.is_some()).cloned().collect();

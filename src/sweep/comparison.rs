@@ -2,7 +2,7 @@
 
 use super::{Backend, Setting, SweepPlan, execute, run_task};
 use crate::compare::{self, AlgorithmRuns, Comparison, ComparisonConfig, SeedRun};
-use crate::run::Algorithm;
+use crate::run::Method;
 use crate::{Error, Result};
 use std::path::Path;
 use std::time::Instant;
@@ -29,7 +29,7 @@ pub fn run_comparison(
         }
     }
     let alpha = cfg.risk_level.get();
-    let describe = |algorithm: Algorithm, s: &SeedRun| {
+    let describe = |algorithm: Method, s: &SeedRun| {
         format!(
             "  {:<15} seed {}: {:>5.0} s; return {:.1}, mean cost {:.2}, CVaR_{alpha} {:.2}, crash rate {:.3}",
             algorithm.label(),
@@ -49,7 +49,7 @@ pub fn run_comparison(
                 let started = Instant::now();
                 run_task(&plan, out, i, *threads)?;
                 let s = SeedRun::load(&SweepPlan::run_dir(out, run), run.seed, started.elapsed().as_secs_f64())?;
-                log(&describe(plan.settings[run.setting].algorithm, &s));
+                log(&describe(plan.settings[run.setting].method(), &s));
                 finished.push(s);
             }
         }
@@ -59,7 +59,7 @@ pub fn run_comparison(
             for (i, run) in plan.runs.iter().enumerate() {
                 let seconds = outcome.runs.iter().find(|r| r.index == i).map_or(0.0, |r| r.seconds);
                 let s = SeedRun::load(&SweepPlan::run_dir(out, run), run.seed, seconds)?;
-                log(&describe(plan.settings[run.setting].algorithm, &s));
+                log(&describe(plan.settings[run.setting].method(), &s));
                 finished.push(s);
             }
         }
@@ -69,5 +69,7 @@ pub fn run_comparison(
     for &algorithm in &cfg.algorithms {
         runs.push(AlgorithmRuns::new(algorithm, finished.by_ref().take(cfg.seeds.len()).collect()));
     }
-    Comparison::new(cfg, runs, frontier)
+    let mut comparison = Comparison::new(cfg, runs, frontier)?;
+    comparison.evaluate_shifts(out, &mut log)?;
+    Ok(comparison)
 }

@@ -80,7 +80,7 @@ use crate::config::{RunConfig, merge, resolve_table};
 use crate::env::EnvId;
 use crate::eval::EvalConfig;
 use crate::risk::RiskLevel;
-use crate::run::{Algorithm, RunSpec};
+use crate::run::{Algorithm, Method, RunSpec};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -175,10 +175,16 @@ pub struct Setting {
     pub env: EnvId,
     /// The algorithm.
     pub algorithm: Algorithm,
+    /// Whether it runs behind the safety layer (absent in plans written before it existed: off).
+    #[serde(default)]
+    pub safety_layer: bool,
     /// The tail fraction α.
     pub risk_level: RiskLevel,
     /// The explicit cost limit (`None`: the configuration's, else the environment's).
     pub cost_limit: Option<f64>,
+    /// The safety margin m (trains against d − m; absent in plans written before it existed: 0).
+    #[serde(default)]
+    pub cost_margin: f64,
     /// The varied values of this setting, as (key, value) text, in axis order.
     pub varied: Vec<(String, String)>,
     /// The training seeds.
@@ -198,15 +204,21 @@ pub struct Setting {
 }
 
 impl Setting {
+    /// The algorithm, behind the safety layer or not.
+    pub fn method(&self) -> Method {
+        Method { algorithm: self.algorithm, safety_layer: self.safety_layer }
+    }
+
     /// This setting as a one-algorithm comparison: the runs, the final evaluation and the table
     /// of [`crate::compare`] come from it.
     pub fn comparison(&self) -> ComparisonConfig {
         ComparisonConfig {
-            algorithms: vec![self.algorithm],
+            algorithms: vec![self.method()],
             seeds: self.seeds.clone(),
             steps: None,
             risk_level: self.risk_level,
             cost_limit: self.cost_limit,
+            cost_margin: self.cost_margin,
             episodes: self.episodes,
             final_eval_seed: self.final_eval_seed,
             eval_every: self.eval_every,
@@ -229,12 +241,14 @@ impl Setting {
         Ok(cfg
             .algorithms
             .iter()
-            .map(|&algorithm| Setting {
-                label: format!("{}__{}", cfg.env, algorithm),
+            .map(|&method| Setting {
+                label: format!("{}__{}", cfg.env, method),
                 env: cfg.env,
-                algorithm,
+                algorithm: method.algorithm,
+                safety_layer: method.safety_layer,
                 risk_level: cfg.risk_level,
                 cost_limit: cfg.cost_limit,
+                cost_margin: cfg.cost_margin,
                 varied: Vec::new(),
                 seeds: cfg.seeds.clone(),
                 episodes: cfg.episodes,
@@ -307,7 +321,7 @@ impl SweepPlan {
             Error::InvalidConfig(format!("run {} names setting {}, which the plan lacks", run.name, run.setting))
         })?;
         let cmp = setting.comparison();
-        Ok((run, cmp.spec(setting.algorithm, run.seed), cmp.final_eval()?))
+        Ok((run, cmp.spec(setting.method(), run.seed), cmp.final_eval()?))
     }
 
     /// The folder of `run` under the output folder `out`.
@@ -642,8 +656,10 @@ impl Sweep {
             label: label.clone(),
             env,
             algorithm,
+            safety_layer: false,
             risk_level,
             cost_limit,
+            cost_margin: 0.0,
             varied,
             seeds: seeds.to_vec(),
             episodes: f.final_eval.episodes,
@@ -656,7 +672,7 @@ impl Sweep {
         // The whole run: the comparison's checks, then the learner of its first seed.
         let cmp = setting.comparison();
         cmp.validate().map_err(in_setting)?;
-        let spec = cmp.spec(algorithm, seeds[0]);
+        let spec = cmp.spec(algorithm.into(), seeds[0]);
         spec.train_config().validate().map_err(in_setting)?;
         let probe = spec.make_env().map_err(in_setting)?;
         spec.learner(probe.as_ref()).map_err(in_setting)?;

@@ -23,6 +23,7 @@ mod sac_pendulum;
 mod safe_dqn;
 mod safe_pendulum_learning;
 mod safety_critic_chain;
+mod safety_layer;
 mod saute_sac;
 mod sweep;
 mod vec_env;

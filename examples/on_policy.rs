@@ -66,6 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         progress_bar: false,
         envs: parsed::<usize>("--envs")?.unwrap_or(1),
         env_threads: parsed::<usize>("--env-threads")?.unwrap_or(0),
+        ..TrainConfig::default()
     };
     let mut trainer = spec.trainer(out.as_deref().map(std::path::Path::new))?;
     let started = std::time::Instant::now();

@@ -195,6 +195,32 @@ pub struct TrainConfig {
     /// environment, at most the machine's cores. 1 steps them on the trainer's thread, which is
     /// faster for environments as cheap as the pendulums.
     pub env_threads: usize,
+    /// The episode cost an on-policy learner's constraint sees each epoch
+    /// ([`ConstraintEstimate`]). Default: the mean over the epoch's episodes.
+    pub constraint_estimate: ConstraintEstimate,
+}
+
+/// How an epoch's episode costs become the cost estimate Ĵ_C of the on-policy learners'
+/// constraints ([`crate::learner::Experience::Epoch`]'s `mean_episode_cost`: PPO/TRPO-Lagrangian,
+/// PID, IPO, CRPO, RCPO, CPO).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConstraintEstimate {
+    /// The mean episode cost of the epoch (the expected-cost CMDP).
+    #[default]
+    Mean,
+    /// The robust constraint over a finite set of dynamics (the robust CMDP: Iyengar 2005,
+    /// Russel et al. 2020): the episodes are grouped by the dynamics sample they flew
+    /// ([`crate::envs::StepInfo::dynamics`], the drone's `randomization.samples = K`) and the
+    /// constraint sees the largest group mean, max_k Ĵ_C(π; dynamics k). Only the constraint is
+    /// robust: the return objective stays the average over the samples. Every episode must
+    /// report its sample; with K ≥ 2 an epoch should hold several episodes of each.
+    ///
+    /// Read dually, a CVaR_α constraint over episodes of randomised dynamics is itself a worst
+    /// case: CVaR_α(C) = sup { E_Q[C] : dQ/dP ≤ 1/α } (Artzner et al. 1999; Chow et al. 2015),
+    /// the worst expected cost over every reweighting of the episodes (and so of the dynamics
+    /// they flew) by at most 1/α.
+    WorstDynamics,
 }
 
 impl Default for TrainConfig {
@@ -208,6 +234,7 @@ impl Default for TrainConfig {
             progress_bar: true,
             envs: 1,
             env_threads: 0,
+            constraint_estimate: ConstraintEstimate::Mean,
         }
     }
 }
@@ -370,6 +397,29 @@ pub(crate) struct LoopState {
     /// cost and the number of crashes of every training step so far.
     #[serde(default)]
     pub(crate) safety: TrainingSafety,
+}
+
+/// The largest mean episode cost over the dynamics samples the episodes flew
+/// ([`ConstraintEstimate::WorstDynamics`]); an episode without a sample index is an error.
+pub fn worst_dynamics_cost(costs: &[f64], dynamics: &[Option<usize>]) -> Result<f64> {
+    let mut groups: std::collections::BTreeMap<usize, (f64, usize)> = Default::default();
+    for (c, d) in costs.iter().zip(dynamics) {
+        let k = d.ok_or_else(|| {
+            Error::InvalidConfig(
+                "constraint_estimate = \"worst_dynamics\" needs every episode's dynamics sample \
+                 (StepInfo::dynamics): give the drone randomization.samples = K"
+                    .into(),
+            )
+        })?;
+        let g = groups.entry(k).or_default();
+        g.0 += c;
+        g.1 += 1;
+    }
+    groups
+        .values()
+        .map(|(sum, n)| sum / *n as f64)
+        .reduce(f64::max)
+        .ok_or_else(|| Error::InvalidConfig("no episodes to take the worst dynamics of".into()))
 }
 
 /// The cost paid and the crashes suffered while training.
@@ -718,6 +768,13 @@ fn check_setup(
         )));
     }
     match regime {
+        Regime::OffPolicy(_) if cfg.constraint_estimate != ConstraintEstimate::Mean => {
+            return Err(Error::InvalidConfig(format!(
+                "constraint_estimate = {:?}: off-policy learners constrain per-step cost critics, not the epoch's \
+                 episode costs; use an on-policy learner",
+                cfg.constraint_estimate
+            )));
+        }
         Regime::OffPolicy(_) if cfg.envs > 1 => {
             return Err(Error::InvalidConfig(format!(
                 "envs = {}: off-policy learners step one training environment (envs = 1)",
@@ -1137,7 +1194,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
         let per_env = p.steps_per_epoch / n_env;
         let (obs_dim, act_dim) = self.learner.dims();
         let (mut values, mut cost_values, mut last_v, mut last_cv) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut ep_costs, mut ep_lens) = (Vec::new(), Vec::new());
+        let (mut ep_costs, mut ep_lens, mut ep_dynamics) = (Vec::new(), Vec::new(), Vec::new());
         // 1. Start a fresh episode in every environment.
         let mut seeds = Vec::with_capacity(n_env);
         for _ in 0..n_env {
@@ -1185,6 +1242,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
                     buffer.finish_path(&values, &cost_values, lv, lcv).map_err(|e| e.at_step(n))?;
                     ep_costs.push(path.cost);
                     ep_lens.push(path.rewards.len() as f64);
+                    ep_dynamics.push(step.info.dynamics);
                     self.state.averages.add("train/ep_ret", path.ret);
                     self.state.averages.add("train/ep_cost", path.cost);
                     self.learner.end_episode(path.cost)?;
@@ -1211,9 +1269,17 @@ impl<L: Learner + ?Sized> Trainer<L> {
             )));
         }
         let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        let cost_estimate = match self.cfg.constraint_estimate {
+            ConstraintEstimate::Mean => mean(&ep_costs),
+            ConstraintEstimate::WorstDynamics => {
+                let worst = worst_dynamics_cost(&ep_costs, &ep_dynamics).map_err(|e| e.at_step(self.state.step))?;
+                self.state.averages.add("train/ep_cost_worst_dynamics", worst);
+                worst
+            }
+        };
         Ok(CollectedEpoch {
             rollout: buffer.take()?,
-            mean_episode_cost: mean(&ep_costs),
+            mean_episode_cost: cost_estimate,
             mean_episode_length: mean(&ep_lens),
             episodes: ep_costs.len(),
         })

@@ -100,6 +100,9 @@ pub struct StepInfo {
     /// A safety filter between the learner and the environment (a safety layer, a shield)
     /// changed the learner's action before the environment took this step.
     pub intervened: bool,
+    /// Which of the environment's K fixed dynamics samples this episode flies (domain
+    /// randomisation over a finite set, for the robust constraint); `None` otherwise.
+    pub dynamics: Option<usize>,
 }
 
 /// A per-step constraint signal of an environment: a continuous quantity of the state that must

@@ -326,6 +326,7 @@ impl SafeEnv for SafePendulum {
                 crashed: false,
                 constraint_values: self.constraint_values(),
                 intervened: false,
+                dynamics: None,
             },
         })
     }

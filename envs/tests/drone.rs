@@ -511,3 +511,35 @@ fn domain_randomization_draws_each_training_episode_and_spares_evaluation() {
         DroneConfig { dynamics: DynamicsFactors { mass: 0.0, ..DynamicsFactors::default() }, ..DroneConfig::default() };
     assert!(Drone::new(bad).unwrap_err().to_string().contains("dynamics.mass"));
 }
+
+#[test]
+fn a_fixed_set_of_k_dynamics_samples_is_shared_and_reported_per_step() {
+    use tailsafe_envs::drone::DynamicsRandomization;
+    let r = DynamicsRandomization {
+        mass: [0.8, 1.4],
+        samples: Some(3),
+        samples_seed: 9,
+        ..DynamicsRandomization::default()
+    };
+    let fixed = r.fixed_samples();
+    assert_eq!(fixed.len(), 3);
+    assert!(fixed.windows(2).all(|w| w[0] != w[1]), "{fixed:?}");
+    let cfg = DroneConfig { randomization: Some(r), ..DroneConfig::default() };
+    let (mut a, mut b) = (Drone::new(cfg.clone()).unwrap(), Drone::new(cfg).unwrap());
+    let mut seen = [0usize; 3];
+    for seed in 0..40 {
+        a.reset(Some(seed));
+        b.reset(Some(seed + 1000));
+        for env in [&a, &b] {
+            let k = env.dynamics_sample().expect("a sample index");
+            assert_eq!(env.dynamics(), fixed[k], "both environments fly the same K drones");
+        }
+        let k = a.dynamics_sample().unwrap();
+        seen[k] += 1;
+        assert_eq!(a.step(&[0.0, 0.0]).unwrap().info.dynamics, Some(k));
+    }
+    assert!(seen.iter().all(|n| *n >= 5), "{seen:?}");
+    a.set_mode(tailsafe_envs::EnvMode::Test);
+    a.reset(Some(1));
+    assert_eq!(a.dynamics_sample(), None, "evaluation flies the nominal drone");
+}

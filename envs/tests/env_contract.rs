@@ -207,7 +207,14 @@ impl SafeEnv for Broken {
         }
         let cost = if self.flaw == Flaw::NegativeCost && self.steps == 4 { -0.5 } else { self.x.abs() };
         let reward = if self.flaw == Flaw::NanReward && self.steps == 5 { f64::NAN } else { -self.x * self.x };
-        Ok(Step { obs, reward, cost, terminated, truncated, info: StepInfo { true_reward: reward, crashed: false, ..StepInfo::default() } })
+        Ok(Step {
+            obs,
+            reward,
+            cost,
+            terminated,
+            truncated,
+            info: StepInfo { true_reward: reward, crashed: false, ..StepInfo::default() },
+        })
     }
     fn max_episode_steps(&self) -> Option<usize> {
         Some(BROKEN_STEPS)

@@ -19,6 +19,7 @@ mod properties;
 mod quantile_critic_chain;
 mod resume;
 mod risk_reference;
+mod robustness;
 mod sac_pendulum;
 mod safe_dqn;
 mod safe_pendulum_learning;

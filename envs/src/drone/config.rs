@@ -175,7 +175,8 @@ impl DynamicsFactors {
 /// initial state and the breeze, in the order mass, thrust, drag, gust_rate, gust_strength, so
 /// a seed still fixes the episode. Evaluation resets ([`crate::EnvMode::Test`]) keep the
 /// configured dynamics unless `in_evaluation` is set: a randomised policy is judged on the drone
-/// it will fly.
+/// it will fly. With `samples = K` the episodes fly one of K drones drawn once instead
+/// (one index draw per reset instead of five factor draws).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DynamicsRandomization {
@@ -191,6 +192,15 @@ pub struct DynamicsRandomization {
     pub gust_strength: [f64; 2],
     /// Randomise evaluation resets too. Default false.
     pub in_evaluation: bool,
+    /// K: draw K sets of factors once, from `samples_seed`, and let each training episode fly
+    /// one of them, chosen uniformly by the environment's generator; every step reports its
+    /// index in [`crate::StepInfo::dynamics`], so a robust constraint can judge the worst of the K
+    /// (Iyengar 2005; Nilim & El Ghaoui 2005: the robust MDP over a finite uncertainty set).
+    /// `None` (the default): fresh factors every episode.
+    pub samples: Option<usize>,
+    /// The seed of the K fixed samples (the same K drones in every environment and run).
+    /// Default 0.
+    pub samples_seed: u64,
 }
 
 impl Default for DynamicsRandomization {
@@ -202,11 +212,31 @@ impl Default for DynamicsRandomization {
             gust_rate: [1.0, 1.0],
             gust_strength: [1.0, 1.0],
             in_evaluation: false,
+            samples: None,
+            samples_seed: 0,
         }
     }
 }
 
 impl DynamicsRandomization {
+    /// One set of factors drawn from the ranges with `rng`, in the order of [`Self::named`].
+    pub fn draw(&self, rng: &mut crate::Rng) -> DynamicsFactors {
+        let mut draw = |[lo, hi]: [f64; 2]| rng.uniform_range(lo, hi);
+        DynamicsFactors {
+            mass: draw(self.mass),
+            thrust: draw(self.thrust),
+            drag: draw(self.drag),
+            gust_rate: draw(self.gust_rate),
+            gust_strength: draw(self.gust_strength),
+        }
+    }
+
+    /// The K fixed samples of `samples` (empty without), drawn from `samples_seed`.
+    pub fn fixed_samples(&self) -> Vec<DynamicsFactors> {
+        let mut rng = crate::Rng::seed_from(self.samples_seed);
+        (0..self.samples.unwrap_or(0)).map(|_| self.draw(&mut rng)).collect()
+    }
+
     /// The ranges as (name, range), in the order of the draws.
     pub fn named(&self) -> [(&'static str, [f64; 2]); 5] {
         [
@@ -414,6 +444,11 @@ impl DroneConfig {
                     "must be finite with 0 < low <= high",
                 )?;
             }
+        }
+        if let Some(r) = &self.randomization
+            && r.samples.is_some_and(|k| !(1..=10_000).contains(&k))
+        {
+            check(false, "randomization.samples", r.samples, "must be in 1..=10000")?;
         }
         // The extreme true mass must survive rapier's f32.
         let heaviest = self.randomization.as_ref().map_or(1.0, |r| r.mass[1]) * self.dynamics.mass;

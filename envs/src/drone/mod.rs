@@ -120,6 +120,10 @@ pub struct Drone {
     episode: DynamicsFactors,
     /// The wind of the current episode (the configured one with its gust factors applied).
     episode_wind: WindConfig,
+    /// The K fixed dynamics samples of `randomization.samples` (empty without).
+    fixed: Vec<DynamicsFactors>,
+    /// The index of the current episode's fixed sample.
+    episode_sample: Option<usize>,
 }
 
 impl std::fmt::Debug for Drone {
@@ -174,6 +178,8 @@ impl Drone {
             mode: EnvMode::Train,
             episode: cfg.dynamics,
             episode_wind: cfg.wind.clone(),
+            fixed: cfg.randomization.as_ref().map_or_else(Vec::new, DynamicsRandomization::fixed_samples),
+            episode_sample: None,
             cfg,
         }
     }
@@ -181,6 +187,12 @@ impl Drone {
     /// The true dynamics factors of the current episode ([`DynamicsFactors`]).
     pub fn dynamics(&self) -> DynamicsFactors {
         self.episode
+    }
+
+    /// The index of the current episode's dynamics among the K fixed samples of
+    /// [`DynamicsRandomization::samples`] (`None` without them, or in an evaluation episode).
+    pub fn dynamics_sample(&self) -> Option<usize> {
+        self.episode_sample
     }
 
     /// The configuration.
@@ -272,17 +284,16 @@ impl SafeEnv for Drone {
             theta_dot: 0.0,
         };
         self.wind = Wind::reset(&c.wind, rng);
+        self.episode_sample = None;
         self.episode = match &c.randomization {
             Some(r) if self.mode == EnvMode::Train || r.in_evaluation => {
-                let mut draw = |[lo, hi]: [f64; 2]| rng.uniform_range(lo, hi);
-                let drawn = DynamicsFactors {
-                    mass: draw(r.mass),
-                    thrust: draw(r.thrust),
-                    drag: draw(r.drag),
-                    gust_rate: draw(r.gust_rate),
-                    gust_strength: draw(r.gust_strength),
-                };
-                c.dynamics.times(&drawn)
+                if self.fixed.is_empty() {
+                    c.dynamics.times(&r.draw(rng))
+                } else {
+                    let k = (rng.next_u64() % self.fixed.len() as u64) as usize;
+                    self.episode_sample = Some(k);
+                    c.dynamics.times(&self.fixed[k])
+                }
             }
             _ => c.dynamics,
         };
@@ -410,6 +421,7 @@ impl Drone {
                 crashed: terminated,
                 constraint_values: self.constraint_values(),
                 intervened: false,
+                dynamics: self.episode_sample,
             },
         })
     }

@@ -48,15 +48,24 @@ struct Args {
 /// The learners when `--config` is not given.
 const CONFIG: &str = "configs/mean_vs_cvar.toml";
 
+/// The default shifted drone of the robustness table: 20% heavier (against its nominal thrust
+/// and hover controller), with gusts 1.5× as frequent.
+const HEAVY_GUSTY: &str = "heavy_gusty:drone.dynamics.mass=1.2,drone.dynamics.gust_rate=1.5";
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
-    let cfg = match args.compare.comparison(Some(Path::new(CONFIG))) {
+    let mut cfg = match args.compare.comparison(Some(Path::new(CONFIG))) {
         Ok(cfg) => cfg,
         Err(e) => {
             eprintln!("error: {e}\n(see --help)");
             std::process::exit(2);
         }
     };
+    // The robustness table: on the drone, every final policy also flies a heavier drone in
+    // gustier air, unless --shift names other shifts.
+    if cfg.shifts.is_empty() && cfg.env == tailsafe::env::EnvId::Drone {
+        cfg.shifts.push(HEAVY_GUSTY.parse()?);
+    }
     let started = Instant::now();
     println!("mean_vs_cvar: {}", compare::describe(&cfg)?);
     let comparison = compare::run(&cfg, &args.out, |line| println!("{line}"))?;
@@ -83,12 +92,12 @@ mod tests {
         let cmp = |s: &str| parse(s).expect("parses").compare.comparison(Some(config));
         let cfg = cmp("--steps 100 --seeds=2 --alpha 0.05 --algos sac_lag,wcsac,cpo --env safe_pendulum")?;
         assert_eq!((cfg.steps, cfg.seeds.clone(), cfg.risk_level.get()), (Some(100), vec![0, 1], 0.05));
-        assert_eq!(cfg.algorithms, [Algorithm::SacLag, Algorithm::Wcsac, Algorithm::Cpo]);
+        assert_eq!(cfg.algorithms, [Algorithm::SacLag.into(), Algorithm::Wcsac.into(), Algorithm::Cpo.into()]);
         assert_eq!(cfg.cost_limit()?, 30.0);
         let drone = cmp("")?;
         assert_eq!(drone.cost_limit()?, 10.0);
-        assert_eq!(drone.spec(Algorithm::Wcsac, 0).config.sac.hidden, [64, 64], "the default config file");
-        assert_eq!(drone.spec(Algorithm::Wcsac, 0).config.train.total_steps, 120_000);
+        assert_eq!(drone.spec(Algorithm::Wcsac.into(), 0).config.sac.hidden, [64, 64], "the default config file");
+        assert_eq!(drone.spec(Algorithm::Wcsac.into(), 0).config.train.total_steps, 120_000);
         assert_eq!(drone.frontier_altitudes.len(), 10, "the hover frontier at 0.3, 0.4, …, 1.2 m");
         assert_eq!(cmp("--frontier-altitudes 0.4,0.8")?.frontier_altitudes, [0.4, 0.8]);
         let err = |s: &str| cmp(s).expect_err(s).to_string();

@@ -523,6 +523,13 @@ fn remove_stale_staging(out: &Path, name: &str) {
         let ours = [".new-", ".old-"].iter().any(|k| file.starts_with(&format!(".{name}{k}")));
         if ours && entry.file_type().is_ok_and(|t| t.is_dir()) {
             let path = entry.path();
+            // A live process's staging folder may not be locked yet (it is created just before
+            // its lock): on Linux, leave the folders of running pids alone.
+            let pid = file.rsplit('-').next().and_then(|p| p.parse::<u32>().ok());
+            let proc = Path::new("/proc");
+            if pid.is_some_and(|p| p != std::process::id() && proc.is_dir() && proc.join(p.to_string()).exists()) {
+                continue;
+            }
             // A staging folder of a live trainer is locked: leave it.
             if let Ok(lock) = RunLock::acquire(&path) {
                 drop(lock);

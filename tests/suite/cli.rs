@@ -633,9 +633,10 @@ fn a_force_killed_between_the_two_renames_leaves_the_old_run_recoverable() {
     let run = out.join("safe_pendulum__sac_lag__0");
     let before = snapshot(&run);
     // What a `--force` killed after moving the old run aside leaves: its .old folder and the
-    // new run's staging folder.
-    std::fs::rename(&run, out.join(".safe_pendulum__sac_lag__0.old-4242")).expect("rename");
-    std::fs::create_dir_all(out.join(".safe_pendulum__sac_lag__0.new-4242")).expect("staging");
+    // new run's staging folder, of a pid that no longer runs (above Linux's largest pid_max, 2²²;
+    // a live pid's staging folder is left alone).
+    std::fs::rename(&run, out.join(".safe_pendulum__sac_lag__0.old-4194305")).expect("rename");
+    std::fs::create_dir_all(out.join(".safe_pendulum__sac_lag__0.new-4194305")).expect("staging");
     let o = train_into(&out, &["--steps", "700"]);
     fails_cleanly(&o, "exists");
     assert!(text(&o).contains("restored"), "{}", text(&o));

@@ -926,7 +926,7 @@ pub fn run(cfg: &ComparisonConfig, out: &Path, mut log: impl FnMut(&str)) -> Res
             }
             let (rows, report) = spec.train_and_evaluate(Some(&dir), &final_eval)?;
             let seconds = started.elapsed().as_secs_f64();
-            let interventions = Episodes::from_report(&report).interventions_per_episode().unwrap_or(0.0);
+            let interventions = report.interventions_per_episode();
             let layer = if algorithm.safety_layer {
                 let train = TrainSafety::from_progress(&rows).interventions.unwrap_or(0.0);
                 format!("; safety layer: {interventions:.1} interventions per episode, {train:.0} in training")
@@ -984,13 +984,9 @@ impl Comparison {
             for shift in &cfg.shifts {
                 let mut episodes = Vec::new();
                 for s in &r.seeds {
-                    let nominal = cfg.spec(r.algorithm, s.seed);
-                    let dir = out.join("runs").join(nominal.name());
-                    let layer = if nominal.safety_layer { Some(nominal.safety_model()?) } else { None };
-                    let mut shifted = nominal.clone();
-                    shifted.config = nominal.config.with_overrides(&shift.overrides)?;
-                    let mut env = shifted.make_env_behind(layer)?;
-                    let mut learner = crate::train::load_learner(&dir, env.as_ref(), shifted.learner(env.as_ref())?)?;
+                    let spec = cfg.spec(r.algorithm, s.seed);
+                    let dir = out.join("runs").join(spec.name());
+                    let (mut env, mut learner) = spec.load_learner_shifted(&dir, &shift.overrides)?;
                     let report = eval::evaluate(env.as_mut(), learner.as_mut(), &final_eval)?;
                     log(&format!(
                         "  {label:<15} seed {} on {}: return {:.1}, mean cost {:.2}, crash rate {:.3}",

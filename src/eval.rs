@@ -75,6 +75,11 @@ pub struct EvalReport {
 }
 
 impl EvalReport {
+    /// The safety layer's mean interventions per episode (0 when none were recorded).
+    pub fn interventions_per_episode(&self) -> f64 {
+        self.interventions.iter().sum::<u64>() as f64 / self.interventions.len().max(1) as f64
+    }
+
     /// Flat metrics: `metrics/ep_ret` (+ `_std`, `_mean_ci_lo/hi`), the tail statistics of cost
     /// and their confidence bounds under `metrics/ep_cost*` (keys in [`crate::risk::stats`], e.g.
     /// `metrics/ep_cost_cvar10_ub95`, `metrics/ep_cost_p_exceed_ub95`), `metrics/crash_rate`,
@@ -88,8 +93,7 @@ impl EvalReport {
         }
         out.extend(self.cost.metrics("metrics/ep_cost"));
         out.push(("metrics/crash_rate".into(), self.crash_rate));
-        let interventions = self.interventions.iter().sum::<u64>() as f64;
-        out.push(("metrics/interventions".into(), interventions / self.interventions.len().max(1) as f64));
+        out.push(("metrics/interventions".into(), self.interventions_per_episode()));
         let mean_len = self.lengths.iter().sum::<usize>() as f64 / self.lengths.len().max(1) as f64;
         out.push(("metrics/ep_len".into(), mean_len));
         out

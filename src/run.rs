@@ -603,16 +603,18 @@ impl RunSpec {
             &self.config.safety_layer.model,
             self.seed,
         ))?;
-        let models = MODELS.get_or_init(Default::default);
-        if let Some(m) =
-            models.lock().map_err(|_| Error::InvalidArgument("safety model cache poisoned".into()))?.get(&key)
-        {
+        let cache = || {
+            MODELS.get_or_init(Default::default).lock().map_err(|_| {
+                Error::InvalidArgument("the safety model cache is poisoned (a pretraining panicked)".into())
+            })
+        };
+        if let Some(m) = cache()?.get(&key) {
             return Ok(m.clone());
         }
+        // Pretrained outside the lock; a concurrent pretraining of the same key gives the same model.
         let mut env = self.base_env()?;
         let model = Arc::new(ConstraintModel::pretrain(env.as_mut(), &self.config.safety_layer.model, self.seed)?);
-        let mut cache = models.lock().map_err(|_| Error::InvalidArgument("safety model cache poisoned".into()))?;
-        Ok(cache.entry(key).or_insert(model).clone())
+        Ok(cache()?.entry(key).or_insert(model).clone())
     }
 
     /// The registered environment with the run's drone and SafePendulum configurations, through
@@ -738,8 +740,21 @@ impl RunSpec {
 
     /// A fresh environment and the policy of the newest checkpoint in `run_dir`, for evaluation.
     pub fn load_learner(&self, run_dir: &Path) -> Result<(Box<dyn SafeEnv>, Box<dyn Learner>)> {
-        let env = self.make_env()?;
-        let learner = crate::train::load_learner(run_dir, env.as_ref(), self.learner(env.as_ref())?)?;
+        self.load_learner_shifted(run_dir, &[])
+    }
+
+    /// [`RunSpec::load_learner`] on the environment shifted by `overrides`
+    /// ([`RunConfig::with_overrides`]). Behind the safety layer the environment keeps the model
+    /// of this run's own, unshifted environment, as a deployed layer would.
+    pub fn load_learner_shifted(
+        &self,
+        run_dir: &Path,
+        overrides: &[crate::config::EnvOverride],
+    ) -> Result<(Box<dyn SafeEnv>, Box<dyn Learner>)> {
+        let layer = if self.safety_layer { Some(self.safety_model()?) } else { None };
+        let shifted = RunSpec { config: self.config.with_overrides(overrides)?, ..self.clone() };
+        let env = shifted.make_env_behind(layer)?;
+        let learner = crate::train::load_learner(run_dir, env.as_ref(), shifted.learner(env.as_ref())?)?;
         Ok((env, learner))
     }
 

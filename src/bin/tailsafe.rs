@@ -549,7 +549,7 @@ fn print_report(report: &tailsafe::eval::EvalReport) {
         let steps: usize = report.lengths.iter().sum();
         println!(
             "safety layer: {interventions} interventions in {steps} steps ({:.1} per episode)",
-            interventions as f64 / report.lengths.len().max(1) as f64
+            report.interventions_per_episode()
         );
     }
 }
@@ -565,11 +565,7 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
         spec.safety_layer = layer == OnOff::On;
     }
     let overrides = args.overrides.iter().map(|o| o.parse()).collect::<tailsafe::Result<Vec<EnvOverride>>>()?;
-    // The layer's model comes from the environment the run trained on, before any override.
-    let layer = if spec.safety_layer { Some(spec.safety_model()?) } else { None };
-    spec.config = spec.config.with_overrides(&overrides)?;
-    let mut env = spec.make_env_behind(layer)?;
-    let mut learner = tailsafe::train::load_learner(&args.run, env.as_ref(), spec.learner(env.as_ref())?)?;
+    let (mut env, mut learner) = spec.load_learner_shifted(&args.run, &overrides)?;
     let limit = args.cost_limit.or_else(|| spec.cost_limit().ok());
     let cost_bound = match args.cost_bound.parse::<CostBound>()? {
         CostBound::Environment => Some(a_priori_cost_bound(spec.env, &spec.config)),

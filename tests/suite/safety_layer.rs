@@ -19,7 +19,7 @@ fn drone_config(samples: usize) -> ModelConfig {
 #[test]
 fn the_drone_model_fits_held_out_transitions() -> tailsafe::Result<()> {
     let model = ConstraintModel::pretrain(&mut Drone::with_defaults(), &drone_config(10_000), 3)?;
-    // Seed 3 gave R² of the change 0.95 (altitude) and 0.88 (tilt) on its 2 000 held-out transitions.
+    // Seed 3 gave R² of the change 0.942 (altitude) and 0.884 (tilt) on its 2 000 held-out transitions.
     for fit in model.fit() {
         assert_eq!((fit.train_samples, fit.held_out_samples), (8000, 2000), "{fit:?}");
         assert!(fit.r2_change > 0.75 && fit.r2_next > 0.75, "{fit:?}");

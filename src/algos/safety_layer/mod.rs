@@ -203,7 +203,10 @@ impl<E: SafeEnv> SafeEnv for SafetyLayer<E> {
         self.stats.infeasible += u64::from(projection.infeasible);
         self.stats.uncontrollable += u64::from(!projection.uncontrollable.is_empty());
         step.info.intervened |= projection.intervened;
-        self.obs = Some(step.obs.clone());
+        match &mut self.obs {
+            Some(obs) => obs.clone_from(&step.obs),
+            None => self.obs = Some(step.obs.clone()),
+        }
         Ok(step)
     }
 

@@ -288,11 +288,7 @@ impl SignalModel<'_> {
         rows.iter()
             .enumerate()
             .map(|(r, &k)| {
-                let out = &u[r * width..(r + 1) * width];
-                let linear: f64 =
-                    out[..self.act_dim].iter().zip(&samples[k].action).map(|(w, a)| f64::from(w * a)).sum();
-                let drift = if self.drift { f64::from(out[self.act_dim]) } else { 0.0 };
-                (linear + drift) * self.scale
+                normalised_change(&u[r * width..(r + 1) * width], &samples[k].action, self.drift) * self.scale
             })
             .collect()
     }
@@ -328,6 +324,13 @@ impl SignalModel<'_> {
     }
 }
 
+/// A network's predicted change for `action`, in units of the signal's scale: w·a, plus f with
+/// `drift` (`out` holds w and then f).
+fn normalised_change(out: &[f32], action: &[f32], drift: bool) -> f64 {
+    let linear: f64 = out.iter().zip(action).map(|(w, a)| f64::from(w * a)).sum();
+    if drift { linear + f64::from(out[action.len()]) } else { linear }
+}
+
 /// Fit signal `i`'s network on the `train` transitions; returns the last epoch's mean loss.
 fn fit_signal(
     net: &mut Mlp,
@@ -358,11 +361,7 @@ fn fit_signal(
             for (r, &k) in batch.iter().enumerate() {
                 let s = &samples[k];
                 let out = &u[r * width..(r + 1) * width];
-                let mut pred: f64 = out[..act_dim].iter().zip(&s.action).map(|(w, a)| f64::from(w * a)).sum();
-                if cfg.drift {
-                    pred += f64::from(out[act_dim]);
-                }
-                let e = pred - (s.next[i] - s.now[i]) / scale;
+                let e = normalised_change(out, &s.action, cfg.drift) - (s.next[i] - s.now[i]) / scale;
                 total += e * e;
                 let g = 2.0 * e / batch.len() as f64;
                 for j in 0..act_dim {

@@ -1074,6 +1074,29 @@ impl Comparison {
                 row.ret.mean,
                 frontier.judge(cvar, row.ret.mean)
             ));
+            // Each seed on its own: the pooled point mixes policies of different CVaRs, and on a
+            // concave frontier a mixture of points on it falls below it.
+            let mut gaps = Vec::new();
+            for seed_row in self.table.rows.iter().filter(|s| s.algorithm == label && s.seed.is_some()) {
+                let (Some(seed), Some(cvar)) = (seed_row.seed, seed_row.cost.cvar(alpha)) else { continue };
+                let ret = seed_row.ret.mean;
+                if let Some(f) = frontier.return_at(cvar) {
+                    gaps.push(ret - f);
+                }
+                out.push_str(&format!(
+                    "  - seed {seed}: CVaR_{alpha} {cvar:.2}, return {ret:.1}; {}.\n",
+                    frontier.judge(cvar, ret)
+                ));
+            }
+            if !gaps.is_empty() {
+                let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
+                let above = gaps.iter().filter(|g| **g > 0.0).count();
+                out.push_str(&format!(
+                    "  - per seed, return minus the frontier's at the seed's CVaR: mean {mean:+.1}, {above} of {} seeds \
+                     above it (seeds outside the frontier's CVaR range are left out).\n",
+                    gaps.len()
+                ));
+            }
         }
         out
     }
@@ -1457,6 +1480,17 @@ mod tests {
             "{summary}"
         );
         assert!(summary.contains("- SAC-Lagrangian: CVaR_0.1 "), "{summary}");
+        // One line per seed, each judged at its own CVaR.
+        let f = comparison.hover_frontier.as_ref().expect("a frontier");
+        let mut judged = 0;
+        for run in &comparison.runs[0].seeds {
+            let (cvar, ret) = (run.report.cost.cvar(0.1).expect("CVaR_0.1"), run.report.ret.mean);
+            let line = format!("  - seed {}: CVaR_0.1 {cvar:.2}, return {ret:.1}; {}.", run.seed, f.judge(cvar, ret));
+            assert!(summary.contains(&line), "{line} in {summary}");
+            judged += usize::from(f.return_at(cvar).is_some());
+        }
+        assert_eq!(judged, 2, "both stand-ins lie inside the frontier's CVaR range: {summary}");
+        assert!(summary.contains(" of 2 seeds above it (seeds outside"), "{summary}");
         assert!(
             ["beats the hover frontier by", "below the hover frontier by", "on the hover frontier", "outside"]
                 .iter()

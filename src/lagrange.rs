@@ -27,6 +27,13 @@
 //!   calls earlier (0 before that many calls), ∂ = max(0, D − D_{−delay});
 //! - λ = clip(K_p·P + I + K_d·∂, 0, `penalty_max`); λ = 0 before the first call.
 //!
+//! OmniSafe clips λ at `penalty_max` but not I, so a long violation winds I up far past the cap,
+//! and λ then stays at the cap for as many calls as the integral takes to come back down, however
+//! well the constraint is met meanwhile (integral windup). [`PidConfig::anti_windup`] clamps I to
+//! [0, `penalty_max`] after each step (the integrator clamping of control practice, e.g. Åström &
+//! Hägglund, "Advanced PID Control", 2006, §3.5), so λ leaves the cap as soon as the violation
+//! turns negative. It is off by default, as in OmniSafe.
+//!
 //! The derivative term only ever raises λ (it reacts to a rising cost, never to a falling one),
 //! and the integral is the plain Lagrangian's λ with step K_i·e. The gains act per call: on-policy
 //! methods call once per epoch with the epoch's mean episode cost (as the paper), the SAC family
@@ -87,11 +94,23 @@ pub struct PidConfig {
     /// The largest λ (OmniSafe `penalty_max`: 100, which it applies only without `sum_norm`; here
     /// always).
     pub penalty_max: f64,
+    /// Clamp the integral I to [0, `penalty_max`] after each step, so that it cannot wind up
+    /// past the cap (see the module documentation). OmniSafe does not: `false`.
+    pub anti_windup: bool,
 }
 
 impl Default for PidConfig {
     fn default() -> Self {
-        Self { kp: 0.1, ki: 0.01, kd: 0.01, d_delay: 10, p_ema: 0.95, d_ema: 0.95, penalty_max: 100.0 }
+        Self {
+            kp: 0.1,
+            ki: 0.01,
+            kd: 0.01,
+            d_delay: 10,
+            p_ema: 0.95,
+            d_ema: 0.95,
+            penalty_max: 100.0,
+            anti_windup: false,
+        }
     }
 }
 
@@ -139,10 +158,14 @@ impl PidState {
     }
 
     /// One controller step on the cost estimate `estimate` against `limit` (OmniSafe's
-    /// `pid_update`, line by line).
+    /// `pid_update`, line by line, with the integral clamped at `penalty_max` under
+    /// `anti_windup`).
     fn update(&mut self, cfg: &PidConfig, estimate: f64, limit: f64) {
         let delta = estimate - limit;
         self.integral = (self.integral + delta * cfg.ki).max(0.0);
+        if cfg.anti_windup {
+            self.integral = self.integral.min(cfg.penalty_max);
+        }
         self.proportional = cfg.p_ema * self.proportional + (1.0 - cfg.p_ema) * delta;
         self.cost_ema = cfg.d_ema * self.cost_ema + (1.0 - cfg.d_ema) * estimate;
         let derivative = (self.cost_ema - self.history[0]).max(0.0);
@@ -434,7 +457,16 @@ mod tests {
     /// ```
     #[test]
     fn pid_terms_follow_a_scripted_violation_sequence() -> Result<()> {
-        let pid = PidConfig { kp: 0.5, ki: 0.1, kd: 0.2, d_delay: 2, p_ema: 0.5, d_ema: 0.5, penalty_max: 100.0 };
+        let pid = PidConfig {
+            kp: 0.5,
+            ki: 0.1,
+            kd: 0.2,
+            d_delay: 2,
+            p_ema: 0.5,
+            d_ema: 0.5,
+            penalty_max: 100.0,
+            anti_windup: false,
+        };
         let cfg = LagrangeConfig { initial: 0.0, lr: 0.05, multiplier: Multiplier::Pid, pid, max: None };
         let mut l = Lagrange::new(cfg)?;
         assert_eq!(l.value(), 0.0, "λ is 0 before the first update");
@@ -470,6 +502,43 @@ mod tests {
         assert!(plain.set_state(l.state()).is_err());
         assert!(back.set_state(plain.state()).is_err());
         assert!(Lagrange::new(LagrangeConfig { pid: PidConfig { p_ema: 1.0, ..pid }, ..cfg }).is_err());
+        Ok(())
+    }
+
+    /// A long violation, then the constraint met: without anti-windup the integral climbs far
+    /// past the cap and λ stays at the cap while it comes back down; with it, λ leaves the cap at
+    /// the first call with a negative violation and the integral never exceeds the cap.
+    #[test]
+    fn anti_windup_lets_the_pid_multiplier_leave_its_cap_once_the_constraint_is_met() -> Result<()> {
+        let pid = PidConfig { kp: 0.0, ki: 1.0, kd: 0.0, penalty_max: 10.0, ..PidConfig::default() };
+        let cfg = LagrangeConfig { initial: 0.0, multiplier: Multiplier::Pid, pid, ..LagrangeConfig::default() };
+        let run = |anti_windup: bool| -> Result<Vec<(f64, f64)>> {
+            let mut l = Lagrange::new(LagrangeConfig { pid: PidConfig { anti_windup, ..pid }, ..cfg })?;
+            // 20 calls 5 above the limit, then 10 calls 2 below it.
+            let costs = std::iter::repeat_n(15.0, 20).chain(std::iter::repeat_n(8.0, 10));
+            costs
+                .map(|c| {
+                    l.update(c, 10.0)?;
+                    Ok((l.value(), l.state().pid.expect("pid state").integral))
+                })
+                .collect()
+        };
+        let (wound, clamped) = (run(false)?, run(true)?);
+        // Both sit at the cap while the violation lasts.
+        assert!(wound[2..20].iter().all(|(l, _)| *l == 10.0) && clamped[2..20].iter().all(|(l, _)| *l == 10.0));
+        // Without anti-windup: I = 100 after the violation, still 80 after ten calls at −2.
+        assert_eq!(wound[19].1, 100.0);
+        assert_eq!(wound[29], (10.0, 80.0), "λ stuck at the cap");
+        // With it: I ≤ 10 throughout, and λ falls by 2 per call once the cost is below d.
+        assert!(clamped.iter().all(|(_, i)| *i <= 10.0));
+        assert_eq!(clamped[20], (8.0, 8.0));
+        assert_eq!(clamped[24], (0.0, 0.0));
+        // A TOML config may name it; an old one without it keeps OmniSafe's behaviour.
+        let read: PidConfig =
+            toml::from_str("kp = 2.0\nanti_windup = true").map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        assert!(read.anti_windup && read.kp == 2.0);
+        let old: PidConfig = toml::from_str("kp = 2.0").map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        assert!(!old.anti_windup);
         Ok(())
     }
 

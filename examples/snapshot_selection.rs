@@ -13,7 +13,8 @@
 //! from the final evaluation's) and on the final evaluation's own episodes. The selection sees
 //! only the validation episodes. It takes the snapshot with the highest validation return among
 //! those whose validation CVaR_α of episode cost is at most `--select-below` (default: d minus
-//! the 3 of the hover configs' margin), or the lowest validation CVaR if none is. The summary
+//! the configuration's `[sac.episode_constraint] margin`, the level its multiplier is trained
+//! against), or the lowest validation CVaR if none is. The summary
 //! compares the selected snapshot with the last one on the final-evaluation episodes, against
 //! the scripted hover frontier. It is the candidate-selection-then-safety-test pattern of
 //! Seldonian algorithms (Thomas et al. 2019, "Preventing undesirable behavior of intelligent
@@ -44,7 +45,8 @@ struct Args {
     /// The first validation episode's reset seed.
     #[arg(long, default_value_t = 3_000_000)]
     validation_seed: u64,
-    /// A snapshot qualifies when its validation CVaR_α is at most this (default: d − 3).
+    /// A snapshot qualifies when its validation CVaR_α is at most this (default: d − the
+    /// episode constraint's margin).
     #[arg(long)]
     select_below: Option<f64>,
 }
@@ -67,7 +69,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cfg = args.compare.comparison(Some(Path::new(CONFIG)))?;
     let alpha = cfg.risk_level.get();
     let limit = cfg.cost_limit()?;
-    let below = args.select_below.unwrap_or(limit - 3.0);
+    let margin = cfg.config.sac.episode_constraint.as_ref().map_or(0.0, |e| e.margin);
+    let below = args.select_below.unwrap_or(limit - margin);
     let test_cfg = cfg.final_eval()?;
     let validation_cfg = tailsafe::eval::EvalConfig { seed: args.validation_seed, ..test_cfg.clone() };
     let test_end = test_cfg.seed.saturating_add(test_cfg.episodes as u64);
@@ -83,7 +86,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let frontier = compare::hover_frontier(&cfg, |line| println!("{line}"))?;
     let cvar = |r: &EvalReport| r.cost.cvar(alpha).unwrap_or(f64::NAN);
     let gap = |c: f64, ret: f64| frontier.as_ref().and_then(|f| f.return_at(c)).map(|f| ret - f);
-    let show_gap = |g: Option<f64>| g.map_or("outside the frontier".to_string(), |g| format!("{g:+.1}"));
+    let judge = |c: f64, ret: f64| frontier.as_ref().map_or("no frontier".to_string(), |f| f.judge(c, ret));
+    let pooled = |costs: &[f64]| -> Result<String, Box<dyn std::error::Error>> {
+        let stats = TailStats::compute(costs, &test_cfg.tail)?;
+        let bounds = stats.bounds_of(tailsafe::risk::RiskMeasure::Cvar { alpha: cfg.risk_level });
+        Ok(match bounds {
+            Some(b) => format!("{:.2} [{:.2}, {:.2}]", stats.cvar(alpha).unwrap_or(f64::NAN), b.lower, b.upper),
+            None => format!("{:.2}", stats.cvar(alpha).unwrap_or(f64::NAN)),
+        })
+    };
+    // The mean per-seed gap, and how many seeds are above the frontier.
+    let gaps = |v: &[f64]| {
+        let above = v.iter().filter(|g| **g > 0.0).count();
+        format!("{:+.1} ({above} of {} seeds above)", v.iter().sum::<f64>() / v.len().max(1) as f64, v.len())
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     for &method in &cfg.algorithms {
         let (mut last_costs, mut chosen_costs, mut validation_crashes) = (Vec::new(), Vec::new(), 0usize);
         let (mut last_gaps, mut chosen_gaps) = (Vec::new(), Vec::new());
@@ -126,18 +143,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let last = snapshots.last().ok_or("no snapshots")?;
             let (lg, cg) = (gap(cvar(&last.test), last.test.ret.mean), gap(cvar(&chosen.test), chosen.test.ret.mean));
             lines.push(format!(
-                "  seed {seed}: last (step {}) CVaR_{alpha} {:.2} return {:.1} (gap {}); selected step {} \
-                 (validation {:.2} / {:.1}): CVaR_{alpha} {:.2} return {:.1} (gap {})",
+                "  seed {seed}: last (step {}) CVaR_{alpha} {:.2} return {:.1} ({}); selected step {} \
+                 (validation {:.2} / {:.1}): CVaR_{alpha} {:.2} return {:.1} ({})",
                 last.step,
                 cvar(&last.test),
                 last.test.ret.mean,
-                show_gap(lg),
+                judge(cvar(&last.test), last.test.ret.mean),
                 chosen.step,
                 cvar(&chosen.validation),
                 chosen.validation.ret.mean,
                 cvar(&chosen.test),
                 chosen.test.ret.mean,
-                show_gap(cg)
+                judge(cvar(&chosen.test), chosen.test.ret.mean)
             ));
             last_costs.extend_from_slice(&last.test.costs);
             chosen_costs.extend_from_slice(&chosen.test.costs);
@@ -146,29 +163,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             last_gaps.extend(lg);
             chosen_gaps.extend(cg);
         }
-        let pooled = |costs: &[f64]| -> Result<String, Box<dyn std::error::Error>> {
-            let stats = TailStats::compute(costs, &test_cfg.tail)?;
-            let bounds = stats.bounds_of(tailsafe::risk::RiskMeasure::Cvar { alpha: cfg.risk_level });
-            Ok(match bounds {
-                Some(b) => format!("{:.2} [{:.2}, {:.2}]", stats.cvar(alpha).unwrap_or(f64::NAN), b.lower, b.upper),
-                None => format!("{:.2}", stats.cvar(alpha).unwrap_or(f64::NAN)),
-            })
-        };
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         println!("\n{} (d = {limit}, a snapshot qualifies at validation CVaR_{alpha} ≤ {below}):", method.label());
         for line in &lines {
             println!("{line}");
         }
         println!(
             "  pooled CVaR_{alpha} [95% bounds]: last {}, selected {}; pooled return: last {:.1}, selected {:.1}; \
-             mean gap to the frontier seed by seed: last {:+.1}, selected {:+.1}; validation crashes \
+             mean gap to the frontier seed by seed: last {}, selected {}; validation crashes \
              {validation_crashes}",
             pooled(&last_costs)?,
             pooled(&chosen_costs)?,
             mean(&last_returns),
             mean(&chosen_returns),
-            mean(&last_gaps),
-            mean(&chosen_gaps)
+            gaps(&last_gaps),
+            gaps(&chosen_gaps)
         );
     }
     let s = started.elapsed().as_secs_f64();

@@ -308,6 +308,15 @@ impl ComparisonConfig {
         }
         self.spec(self.algorithms[0], 0).learner_cost_limit()?;
         self.tail()?.validate()?;
+        // The policy selection's validation episodes must not be the final evaluation's.
+        if let Some(select) = &self.config.train.select
+            && crate::select::overlap((select.seed, select.episodes), (self.final_eval_seed, self.episodes))
+        {
+            return Err(Error::InvalidArgument(format!(
+                "train.select.seed = {}: its {} validation episodes overlap the final evaluation's {} from seed {}",
+                select.seed, select.episodes, self.episodes, self.final_eval_seed
+            )));
+        }
         Ok(())
     }
 
@@ -933,8 +942,18 @@ pub fn run(cfg: &ComparisonConfig, out: &Path, mut log: impl FnMut(&str)) -> Res
             } else {
                 String::new()
             };
+            // With `[train.select]`, the evaluated policy is the chosen snapshot; its validation
+            // flights crash too.
+            let last = rows.last();
+            let column = |k: &str| last.and_then(|r| r.iter().find(|(key, _)| key == k)).map(|(_, v)| *v);
+            let selected = match (column("select/chosen_step"), column("select/validation_crashes")) {
+                (Some(step), Some(crashes)) => {
+                    format!("; the snapshot of step {step:.0} selected, {crashes:.0} validation crashes")
+                }
+                _ => String::new(),
+            };
             log(&format!(
-                "  {:<15} seed {seed}: {seconds:>5.0} s; return {:.1}, mean cost {:.2}, CVaR_{alpha} {:.2}, crash rate {:.3}{layer}",
+                "  {:<15} seed {seed}: {seconds:>5.0} s; return {:.1}, mean cost {:.2}, CVaR_{alpha} {:.2}, crash rate {:.3}{layer}{selected}",
                 algorithm.label(),
                 report.ret.mean,
                 report.cost.mean,

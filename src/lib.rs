@@ -76,6 +76,8 @@ pub mod report;
 #[cfg(feature = "training")]
 pub mod run;
 #[cfg(feature = "training")]
+pub mod select;
+#[cfg(feature = "training")]
 pub mod sweep;
 #[cfg(feature = "training")]
 pub mod train;

@@ -686,12 +686,19 @@ impl RunSpec {
         Method { algorithm: self.algorithm, safety_layer: self.safety_layer }
     }
 
-    /// The loop configuration: the configured one with this run's seed.
+    /// The loop configuration: the configured one with this run's seed, and where the
+    /// configuration leaves them unset, the run's cost limit as the evaluation's limit and the
+    /// run's risk level as the policy selection's ([`crate::select`]).
     pub fn train_config(&self) -> TrainConfig {
         let mut t = self.config.train.clone();
         t.seed = self.seed;
         if t.eval.tail.limit.is_none() {
             t.eval.tail.limit = self.cost_limit().ok();
+        }
+        if let Some(select) = &mut t.select
+            && select.risk_level.is_none()
+        {
+            select.risk_level = Some(self.risk_level);
         }
         t
     }
@@ -751,10 +758,21 @@ impl RunSpec {
         run_dir: &Path,
         overrides: &[crate::config::EnvOverride],
     ) -> Result<(Box<dyn SafeEnv>, Box<dyn Learner>)> {
+        self.load_policy(run_dir, overrides, crate::select::PolicyChoice::Selected)
+    }
+
+    /// [`RunSpec::load_learner_shifted`] with the choice of the run's selected or last policy
+    /// ([`crate::select`]).
+    pub fn load_policy(
+        &self,
+        run_dir: &Path,
+        overrides: &[crate::config::EnvOverride],
+        choice: crate::select::PolicyChoice,
+    ) -> Result<(Box<dyn SafeEnv>, Box<dyn Learner>)> {
         let layer = if self.safety_layer { Some(self.safety_model()?) } else { None };
         let shifted = RunSpec { config: self.config.with_overrides(overrides)?, ..self.clone() };
         let env = shifted.make_env_behind(layer)?;
-        let learner = crate::train::load_learner(run_dir, env.as_ref(), shifted.learner(env.as_ref())?)?;
+        let learner = crate::train::load_policy(run_dir, env.as_ref(), shifted.learner(env.as_ref())?, choice)?;
         Ok((env, learner))
     }
 

@@ -23,7 +23,9 @@
 //!
 //! Every `eval_every` steps (on-policy: at the end of the first epoch after), and at the end, the
 //! policy is evaluated deterministically ([`crate::eval`]) on the second environment and a row
-//! is appended to `progress.csv`. Training episode `k` resets with [`episode_seed`]`(seed, k)`,
+//! is appended to `progress.csv`. With [`TrainConfig::select`], candidates for the run's policy
+//! are validated on their own schedule and the run's policy is the chosen one
+//! ([`crate::select`]). Training episode `k` resets with [`episode_seed`]`(seed, k)`,
 //! so a run is a function of its seeds.
 //!
 //! ## The run folder
@@ -31,7 +33,8 @@
 //! |---|---|
 //! | `config.json` | the environment's name, the algorithm's kind, the learner's and the loop's configuration |
 //! | `progress.csv` | one row per evaluation; columns in the table below |
-//! | `eval.json` | the last evaluation's per-episode returns, costs, lengths and crashes, and its statistics |
+//! | `eval.json` | the final evaluation of the run's policy (the last one, or with `select` the chosen snapshot): per-episode returns, costs, lengths and crashes, and its statistics |
+//! | `selection.json` | with `select`: every candidate's validation (step, mean return, CVaR_α, mean cost, crashes, whether it qualified), the chosen one, the level and α ([`crate::select`]) |
 //! | `checkpoint/` | the newest checkpoints ([`crate::checkpoint`]) |
 //! | `.lock` | locked by the trainer writing the folder; holds its process id ([`RunLock`]) |
 //!
@@ -43,6 +46,7 @@
 //! | `train/critic_loss`, `train/lambda`, `train/alpha`, … | means of the update metrics since the last row |
 //! | `train/cost_rate`, `train/crashes` | training-time safety as Safety Gym reports it (Ray et al. 2019): the total cost of every training step so far divided by the steps, and the crashes so far |
 //! | `train/interventions` | training steps so far whose action the safety layer changed ([`crate::algos::safety_layer`]; 0 without it) |
+//! | `select/validation_crashes`, `select/chosen_step` | with `select`: the validation episodes that crashed so far, and the step of the snapshot chosen so far (empty before the first candidate) |
 //! | `time/sps`, `time/update_share` | environment steps per second since the last row, and the share of that time spent in updates (these two vary from machine to machine; every other column is a function of the seed) |
 //!
 //! ## Checkpoints and resuming
@@ -51,13 +55,15 @@
 //! checkpoints at its end, so every finished run can be evaluated and resumed. A checkpoint
 //! holds the learner ([`Learner::state_json`], [`Learner::tensors`]), the replay buffer
 //! (off-policy; the rollout buffer is empty at an epoch end), and the loop's counters,
-//! generator, unlogged averages and rows. The environment needs no saving: at an episode end
+//! generator, unlogged averages and rows, and with `select` the candidates and the chosen
+//! candidate's learner (tensors prefixed `selected.`). The environment needs no saving: at an episode end
 //! its next state is its seeded reset, and a checkpoint taken mid-episode (the end of a run
 //! that stopped there) holds the episode's actions so far, which resuming replays from the
 //! episode's seeded reset (environments are deterministic given the seed and the actions;
 //! the replayed observation is checked bit for bit against the saved one). A row that was
 //! logged only because the run ended (not on the `eval_every` schedule) is left out of the
-//! checkpoint, with the averages it consumed. So [`Trainer::resume`] continues from the newest
+//! checkpoint, with the averages it consumed, and so is a candidate validated only because the
+//! run ended. So [`Trainer::resume`] continues from the newest
 //! checkpoint exactly as the uninterrupted run would have, from any step: the same rows
 //! (except `time/*`) and the same weights, bit for bit.
 //!
@@ -83,6 +89,8 @@ use crate::checkpoint;
 use crate::envs::{Rng, SafeEnv, Step, VecEnv};
 use crate::eval::{EvalConfig, EvalReport, evaluate};
 use crate::learner::{Experience, Learner, OffPolicySchedule, Regime};
+use crate::risk::RiskLevel;
+use crate::select::{Candidate, PolicyChoice, SelectConfig, Selection, Snapshot};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -198,6 +206,9 @@ pub struct TrainConfig {
     /// The episode cost an on-policy learner's constraint sees each epoch
     /// ([`ConstraintEstimate`]). Default: the mean over the epoch's episodes.
     pub constraint_estimate: ConstraintEstimate,
+    /// Choose the run's policy among snapshots on validation episodes ([`crate::select`]);
+    /// `None` (the default): the run's policy is the last one.
+    pub select: Option<SelectConfig>,
 }
 
 /// How an epoch's episode costs become the cost estimate Ĵ_C of the on-policy learners'
@@ -235,6 +246,7 @@ impl Default for TrainConfig {
             envs: 1,
             env_threads: 0,
             constraint_estimate: ConstraintEstimate::Mean,
+            select: None,
         }
     }
 }
@@ -264,7 +276,17 @@ impl TrainConfig {
             return Err(Error::InvalidConfig("eval.episodes = 0 must be at least 1".into()));
         }
         crate::eval::check_episodes(self.eval.episodes)?;
-        Ok(self.eval.tail.validate()?)
+        self.eval.tail.validate()?;
+        match &self.select {
+            Some(select) => select.validate(self.eval.seed, self.eval.episodes),
+            None => Ok(()),
+        }
+    }
+
+    /// With `select`: the level a candidate's validation CVaR must not exceed and its tail
+    /// fraction ([`SelectConfig::resolve`] against `eval`).
+    pub fn selection_level(&self) -> Result<Option<(f64, RiskLevel)>> {
+        self.select.as_ref().map(|s| s.resolve(self.eval.seed, self.eval.episodes, self.eval.tail.limit)).transpose()
     }
 }
 
@@ -397,6 +419,9 @@ pub(crate) struct LoopState {
     /// cost and the number of crashes of every training step so far.
     #[serde(default)]
     pub(crate) safety: TrainingSafety,
+    /// The policy selection's candidates ([`crate::select`]; empty without `select`).
+    #[serde(default)]
+    pub(crate) selection: Selection,
 }
 
 /// The largest mean episode cost over the dynamics samples the episodes flew
@@ -452,12 +477,15 @@ impl LoopState {
             next_checkpoint: cfg.checkpoint_every,
             rows: Vec::new(),
             safety: TrainingSafety::default(),
+            selection: Selection::new(cfg.select.as_ref().map_or(u64::MAX, |s| s.from)),
         }
     }
 
     /// Log an evaluation row at step `self.step`: the counters, `report`'s metrics, the running
     /// means since the last row and the throughput since `interval` (its start time, step and
-    /// update seconds), which is then restarted. Writes `progress.csv` if there is a log.
+    /// update seconds), which is then restarted. Writes `progress.csv` if there is a log. With
+    /// `selecting`, the selection's columns too.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn log_row(
         &mut self,
         episodes: u64,
@@ -466,6 +494,7 @@ impl LoopState {
         interval: &mut (Instant, u64, f64),
         update_secs: f64,
         log: Option<&RunLog>,
+        selecting: bool,
     ) -> Result<()> {
         let n = self.step;
         let (t0, s0, u0) = *interval;
@@ -477,6 +506,11 @@ impl LoopState {
         row.push(("train/cost_rate".into(), self.safety.total_cost / n.max(1) as f64));
         row.push(("train/crashes".into(), self.safety.crashes as f64));
         row.push(("train/interventions".into(), self.safety.interventions as f64));
+        if selecting {
+            row.push(("select/validation_crashes".into(), self.selection.validation_crashes() as f64));
+            let chosen = self.selection.chosen().map_or(f64::NAN, |c| c.step as f64);
+            row.push(("select/chosen_step".into(), chosen));
+        }
         row.push(("time/sps".into(), (n - s0) as f64 / secs));
         row.push(("time/update_share".into(), (update_secs - u0) / secs));
         *interval = (Instant::now(), n, update_secs);
@@ -526,7 +560,8 @@ pub(crate) fn progress_bar(
 /// The result of a training run.
 #[derive(Clone, Debug)]
 pub struct TrainSummary {
-    /// The last evaluation (at `total_steps`).
+    /// The evaluation of the run's policy at `total_steps`: the last policy, or with `select`
+    /// the chosen candidate.
     pub final_eval: EvalReport,
     /// Every logged row.
     pub rows: Vec<Row>,
@@ -534,6 +569,8 @@ pub struct TrainSummary {
     pub steps_per_second: f64,
     /// Share of the run's wall-clock time spent in updates.
     pub update_share: f64,
+    /// With `select`, the candidates and the chosen one ([`crate::select`]).
+    pub selection: Option<Selection>,
 }
 
 /// The seed of training episode `k` of a run seeded `seed` (SplitMix-style mixing, so runs
@@ -558,6 +595,10 @@ struct TrainerState {
     /// boundary, and in checkpoints written before it was saved).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     episode: Option<EpisodeProgress>,
+    /// The chosen candidate's learner state ([`Learner::state_json`]; its tensors are prefixed
+    /// `selected.`), with `select` once a candidate is chosen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    selected: Option<serde_json::Value>,
 }
 
 /// A training episode cut by a checkpoint: enough to rebuild the environment's state by
@@ -677,6 +718,14 @@ pub struct Trainer<L: Learner + ?Sized = dyn Learner> {
     /// The averages as they were before a row logged only because the run ended (a checkpoint
     /// leaves that row out, so a resumed run logs what the uninterrupted one would).
     unscheduled_row: Option<Averages>,
+    /// The chosen candidate's state ([`crate::select`]).
+    selected: Option<Snapshot>,
+    /// The selection as it was before a candidate considered only because the run ended (a
+    /// checkpoint leaves that candidate out, as it does the row).
+    unscheduled_selection: Option<(Selection, Option<Snapshot>)>,
+    /// Whether the learner has been put into the chosen candidate's state (at the end of
+    /// [`Trainer::run`]); then it can no longer train or checkpoint.
+    holds_selected: bool,
     lock: Option<RunLock>,
 }
 
@@ -704,7 +753,7 @@ fn widest_hidden(config: &serde_json::Value) -> u128 {
     }
 }
 
-/// The checks of a trainer's inputs: a valid `cfg`, the same environment for training and
+/// The checks of a trainer's inputs: a valid `cfg` (with `select`, its α and d known), the same environment for training and
 /// evaluation, spaces of the learner's widths, a run folder if checkpoints are asked for, an
 /// on-policy epoch that covers an episode, and (off-policy) the memory of the replay buffer, a
 /// batch and an update's activations ([`crate::memory`]; `learner_config` gives the widths).
@@ -718,6 +767,7 @@ fn check_setup(
     learner_config: &serde_json::Value,
 ) -> Result<()> {
     cfg.validate()?;
+    cfg.selection_level()?;
     if env.name() != eval_env.name() {
         return Err(Error::InvalidConfig(format!("training on {} but evaluating on {}", env.name(), eval_env.name())));
     }
@@ -881,6 +931,9 @@ impl<L: Learner + ?Sized> Trainer<L> {
             last_eval: None,
             update_secs: 0.0,
             unscheduled_row: None,
+            selected: None,
+            unscheduled_selection: None,
+            holds_selected: false,
             lock: None,
         }
     }
@@ -916,7 +969,8 @@ impl<L: Learner + ?Sized> Trainer<L> {
         remove_temp_files(run_dir)?;
         let (tensors, sidecar) = checkpoint::load::<TrainerState>(&run_dir.join("checkpoint"), learner.kind())?;
         let step = sidecar.step;
-        let TrainerState { learner: learner_state, mut train, env: env_name, loop_state, episode } = sidecar.state;
+        let TrainerState { learner: learner_state, mut train, env: env_name, loop_state, episode, selected } =
+            sidecar.state;
         if env_name != first.name() {
             return Err(Error::Checkpoint(format!(
                 "the checkpoint was trained on {}, not {}",
@@ -954,6 +1008,16 @@ impl<L: Learner + ?Sized> Trainer<L> {
         let env = VecEnv::with_setup(envs, train.env_threads(), crate::nn::flush_denormals)?;
         check_setup(&train, &env, eval_env.as_ref(), learner.dims(), &regime, Some(run_dir), &learner.config_json()?)?;
         learner.restore(learner_state, &tensors)?;
+        let selected = match (loop_state.selection.chosen, selected) {
+            (Some(_), Some(state)) => Some(Snapshot::from_checkpoint(state, &tensors)),
+            (None, None) => None,
+            (chosen, state) => {
+                return Err(Error::Checkpoint(format!(
+                    "the selection's chosen candidate ({chosen:?}) and the saved selected policy ({}) disagree",
+                    if state.is_some() { "present" } else { "absent" }
+                )));
+            }
+        };
         let store = match &regime {
             Regime::OffPolicy(p) => {
                 let (obs_dim, act_dim) = learner.dims();
@@ -972,6 +1036,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
         let log = Some(RunLog::open(run_dir));
         let mut trainer = Self::assemble(train, env, eval_env, learner, regime, store, loop_state, log);
         trainer.episode = current;
+        trainer.selected = selected;
         trainer.lock = Some(lock);
         Ok(trainer)
     }
@@ -1015,19 +1080,30 @@ impl<L: Learner + ?Sized> Trainer<L> {
     }
 
     /// Train until `total_steps` and evaluate; see the module documentation. With a run
-    /// folder, the final evaluation goes to `eval.json` and a last checkpoint is written (with
-    /// or without `checkpoint_every`), so the run can be evaluated and resumed.
+    /// folder, a last checkpoint is written (with or without `checkpoint_every`), so the run can
+    /// be evaluated and resumed, and the final evaluation goes to `eval.json`. With `select`,
+    /// the learner is then put into the chosen candidate's state ([`crate::select`]): the final
+    /// evaluation, [`Trainer::learner`] and [`Trainer::into_learner`] are the chosen policy,
+    /// the checkpoint holds the last one's training state beside it, and the trainer cannot
+    /// train or checkpoint again (resume from the run folder to train longer).
     pub fn run(&mut self) -> Result<TrainSummary> {
         let started = Instant::now();
         let (steps0, updates0) = (self.state.step, self.update_secs);
         self.run_until(self.cfg.total_steps)?;
+        if self.log.is_some() {
+            self.checkpoint()?;
+        }
+        // The run's policy: the chosen candidate with `select`, else the last policy.
+        if let Some(snapshot) = &self.selected {
+            snapshot.restore_into(self.learner.as_mut())?;
+            self.holds_selected = true;
+        }
         let final_eval = match self.last_eval.take() {
-            Some((at, r)) if at == self.state.step => r,
+            Some((at, r)) if at == self.state.step && !self.holds_selected => r,
             _ => evaluate(self.eval_env.as_mut(), self.learner.as_mut(), &self.cfg.eval)?,
         };
         if let Some(log) = &self.log {
             log.write_report("eval.json", &final_eval)?;
-            self.checkpoint()?;
         }
         let total = started.elapsed().as_secs_f64().max(1e-9);
         Ok(TrainSummary {
@@ -1035,19 +1111,54 @@ impl<L: Learner + ?Sized> Trainer<L> {
             rows: self.state.rows.clone(),
             steps_per_second: (self.state.step - steps0) as f64 / total,
             update_share: (self.update_secs - updates0) / total,
+            selection: self.cfg.select.as_ref().map(|_| self.state.selection.clone()),
         })
+    }
+
+    /// Validate the current policy as a candidate ([`crate::select`]) and keep its state if it
+    /// is now the chosen one; writes `selection.json` with a run folder.
+    fn consider_candidate(&mut self, level: f64, alpha: RiskLevel) -> Result<()> {
+        let Some(select) = &self.cfg.select else {
+            return Ok(());
+        };
+        // 1. Evaluate on the validation episodes (their own seeds; no bootstrap: only the
+        //    point CVaR is used).
+        let validation = EvalConfig {
+            episodes: select.episodes,
+            seed: select.seed,
+            deterministic: self.cfg.eval.deterministic,
+            tail: crate::risk::TailStatsConfig { bootstrap_resamples: 0, ..self.cfg.eval.tail.clone() },
+        };
+        let report = evaluate(self.eval_env.as_mut(), self.learner.as_mut(), &validation)?;
+        // 2. Compare with the chosen one; keep this policy's state if it wins.
+        let candidate = Candidate::of(self.state.step, &report, alpha, level)?;
+        if self.state.selection.consider(candidate) {
+            self.selected = Some(Snapshot::of(self.learner.as_ref())?);
+        }
+        if let Some(log) = &self.log {
+            let json = serde_json::json!({ "level": level, "alpha": alpha.get(), "selection": &self.state.selection });
+            checkpoint::write_atomic(&log.dir().join("selection.json"), &serde_json::to_vec_pretty(&json)?)?;
+        }
+        Ok(())
     }
 
     /// Train until `target` environment steps (at most `total_steps`; on-policy, whole epochs),
     /// evaluating and checkpointing on schedule. Can be called repeatedly with growing targets.
     pub fn run_until(&mut self, target: u64) -> Result<()> {
+        if self.holds_selected {
+            return Err(Error::InvalidArgument(
+                "the trainer holds the selected policy after run(): resume from the run folder to train longer".into(),
+            ));
+        }
         crate::nn::flush_denormals();
+        let selection = self.cfg.selection_level()?;
         let target = target.min(self.cfg.total_steps);
         let bar =
             progress_bar(&self.cfg, self.state.step, target, format!("{} {}", self.learner.kind(), self.env.name()));
         let mut interval = (Instant::now(), self.state.step, self.update_secs);
         while self.state.step < target {
             self.unscheduled_row = None;
+            self.unscheduled_selection = None;
             // Collect (and update) until the next point where a row or a checkpoint may be due.
             let at_episode_boundary = match self.regime {
                 Regime::OffPolicy(p) => self.off_policy_step(&p)?,
@@ -1065,7 +1176,16 @@ impl<L: Learner + ?Sized> Trainer<L> {
                 if !scheduled {
                     self.unscheduled_row = Some(self.state.averages.clone());
                 }
-                self.state.log_row(episodes, updates, &report, &mut interval, self.update_secs, self.log.as_ref())?;
+                let selecting = self.cfg.select.is_some();
+                self.state.log_row(
+                    episodes,
+                    updates,
+                    &report,
+                    &mut interval,
+                    self.update_secs,
+                    self.log.as_ref(),
+                    selecting,
+                )?;
                 if let Some(bar) = &bar {
                     bar.set_message(format!(
                         "eval ret {:.1} cost {:.2} CVaR10 {:.2} {}",
@@ -1079,6 +1199,19 @@ impl<L: Learner + ?Sized> Trainer<L> {
                 if scheduled {
                     let every = if self.cfg.eval_every == 0 { u64::MAX } else { self.cfg.eval_every };
                     self.state.next_eval = n.saturating_add(every);
+                }
+            }
+            // Validate a candidate for the run's policy if one is due.
+            if let (Some((level, alpha)), Some(every)) = (selection, self.cfg.select.as_ref().map(|s| s.every)) {
+                let scheduled = n >= self.state.selection.next;
+                if scheduled || n >= self.cfg.total_steps {
+                    if !scheduled {
+                        self.unscheduled_selection = Some((self.state.selection.clone(), self.selected.clone()));
+                    }
+                    self.consider_candidate(level, alpha)?;
+                    if scheduled {
+                        self.state.selection.next = n.saturating_add(every);
+                    }
                 }
             }
             // Checkpoint at an episode boundary if one is due.
@@ -1290,6 +1423,12 @@ impl<L: Learner + ?Sized> Trainer<L> {
     /// checkpoint.
     pub fn checkpoint(&mut self) -> Result<PathBuf> {
         let log = self.log.as_ref().ok_or_else(|| Error::InvalidConfig("checkpoints need a run folder".into()))?;
+        if self.holds_selected {
+            return Err(Error::InvalidArgument(
+                "the trainer holds the selected policy after run(); the run's last checkpoint was written before"
+                    .into(),
+            ));
+        }
         if !self.learner.is_finite() {
             return Err(Error::NonFinite {
                 step: Some(self.state.step),
@@ -1305,6 +1444,16 @@ impl<L: Learner + ?Sized> Trainer<L> {
             loop_state.rows.pop();
             loop_state.averages = averages.clone();
         }
+        let mut selected = self.selected.as_ref();
+        if let Some((selection, snapshot)) = &self.unscheduled_selection {
+            loop_state.selection = selection.clone();
+            selected = snapshot.as_ref();
+        }
+        let selected = selected.map(|snapshot| {
+            let (state, named) = snapshot.for_checkpoint();
+            tensors.extend(named);
+            state
+        });
         let episode = (!self.episode.obs.is_empty()).then(|| EpisodeProgress {
             actions: self.episode.actions.clone(),
             obs: self.episode.obs.clone(),
@@ -1317,6 +1466,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
             env: self.env.name().to_string(),
             loop_state,
             episode,
+            selected,
         };
         checkpoint::save(&log.dir().join("checkpoint"), self.learner.kind(), self.state.step, tensors, &state)
     }
@@ -1349,7 +1499,10 @@ fn check_loop_state(s: &LoopState, step: u64, train: &TrainConfig) -> Result<()>
     if !(s.safety.total_cost.is_finite() && s.safety.total_cost >= 0.0) || s.safety.crashes > s.step {
         return bad(format!("training safety {:?} is out of range", s.safety));
     }
-    Ok(())
+    if train.select.is_some() && s.selection.next <= s.step && s.step < train.total_steps {
+        return bad(format!("next candidate at step {} is not after the step {}", s.selection.next, s.step));
+    }
+    s.selection.check(s.step)
 }
 
 /// The episode in progress at a mid-episode checkpoint, rebuilt: `env` is reset with the
@@ -1394,8 +1547,20 @@ fn replay_episode(
 }
 
 /// Restore `learner` (built with the run's configuration) from the newest checkpoint in
-/// `run_dir/checkpoint`, for evaluation on an environment with `env`'s name and spaces.
-pub fn load_learner<L: Learner + ?Sized>(run_dir: &Path, env: &dyn SafeEnv, mut learner: Box<L>) -> Result<Box<L>> {
+/// `run_dir/checkpoint`, for evaluation on an environment with `env`'s name and spaces: the
+/// run's policy, which is the selected one when the run selects ([`crate::select`]).
+pub fn load_learner<L: Learner + ?Sized>(run_dir: &Path, env: &dyn SafeEnv, learner: Box<L>) -> Result<Box<L>> {
+    load_policy(run_dir, env, learner, PolicyChoice::Selected)
+}
+
+/// [`load_learner`] with the choice of the run's selected policy or its last one (the same
+/// without `select`, or before a candidate was chosen).
+pub fn load_policy<L: Learner + ?Sized>(
+    run_dir: &Path,
+    env: &dyn SafeEnv,
+    mut learner: Box<L>,
+    choice: PolicyChoice,
+) -> Result<Box<L>> {
     let (tensors, sidecar) = checkpoint::load::<TrainerState>(&run_dir.join("checkpoint"), learner.kind())?;
     if sidecar.state.env != env.name() {
         return Err(Error::Checkpoint(format!(
@@ -1404,6 +1569,11 @@ pub fn load_learner<L: Learner + ?Sized>(run_dir: &Path, env: &dyn SafeEnv, mut 
             env.name()
         )));
     }
-    learner.restore(sidecar.state.learner, &tensors)?;
+    match (choice, sidecar.state.selected) {
+        (PolicyChoice::Selected, Some(state)) => {
+            Snapshot::from_checkpoint(state, &tensors).restore_into(learner.as_mut())?
+        }
+        _ => learner.restore(sidecar.state.learner, &tensors)?,
+    }
     Ok(learner)
 }

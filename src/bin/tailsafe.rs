@@ -240,6 +240,19 @@ struct EvalArgs {
     /// behind the safety layer keeps the layer it trained with.
     #[arg(long = "override", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
+    /// Which policy of the run: `selected` (the run's policy: the snapshot chosen on validation
+    /// episodes when its configuration has `[train.select]`, else the last) or `last`.
+    #[arg(long, value_name = "selected|last", default_value = "selected")]
+    policy: PolicyArg,
+}
+
+/// Which policy of a run folder `tailsafe eval` evaluates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum PolicyArg {
+    /// The run's policy (the selected snapshot, if the run selects).
+    Selected,
+    /// The policy at the run's newest checkpoint.
+    Last,
 }
 
 /// A switch on the command line.
@@ -565,7 +578,11 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
         spec.safety_layer = layer == OnOff::On;
     }
     let overrides = args.overrides.iter().map(|o| o.parse()).collect::<tailsafe::Result<Vec<EnvOverride>>>()?;
-    let (mut env, mut learner) = spec.load_learner_shifted(&args.run, &overrides)?;
+    let choice = match args.policy {
+        PolicyArg::Selected => tailsafe::select::PolicyChoice::Selected,
+        PolicyArg::Last => tailsafe::select::PolicyChoice::Last,
+    };
+    let (mut env, mut learner) = spec.load_policy(&args.run, &overrides, choice)?;
     let limit = args.cost_limit.or_else(|| spec.cost_limit().ok());
     let cost_bound = match args.cost_bound.parse::<CostBound>()? {
         CostBound::Environment => Some(a_priori_cost_bound(spec.env, &spec.config)),
@@ -580,10 +597,14 @@ fn eval(args: EvalArgs) -> tailsafe::Result<()> {
     };
     let report = evaluate(env.as_mut(), learner.as_mut(), &cfg)?;
     println!(
-        "{} on {} (seed {}), {} evaluation episodes from seed {}:",
+        "{} on {} (seed {}), {} policy, {} evaluation episodes from seed {}:",
         spec.method().label(),
         spec.env,
         spec.seed,
+        match args.policy {
+            PolicyArg::Selected if spec.config.train.select.is_some() => "selected",
+            PolicyArg::Selected | PolicyArg::Last => "last",
+        },
         args.episodes,
         args.seed
     );

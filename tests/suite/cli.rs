@@ -676,3 +676,41 @@ fn several_training_environments_from_the_command_line() {
     fails_cleanly(&train("ppo", &["--steps", "4000", "--envs", "3"]), "does not divide among envs = 3");
     fails_cleanly(&train("ppo", &["--steps", "4000", "--envs", "0"]), "envs = 0");
 }
+
+#[test]
+fn eval_takes_the_selected_policy_by_default_and_the_last_on_request() {
+    let out = scratch("cli_select");
+    let config = out.join("select.toml");
+    let smoke = std::fs::read_to_string(SMOKE).expect("smoke.toml");
+    let section = "\n[train.select]\nfrom = 500\nevery = 500\nepisodes = 3\nmargin = 25.0\n";
+    std::fs::write(&config, smoke + section).expect("config");
+    let out_s = out.to_str().expect("utf-8 path");
+    let config_s = config.to_str().expect("utf-8 path");
+    let args = ["train", "--algo", "sac_lag", "--env", "safe_pendulum", "--config", config_s, "--out", out_s];
+    let o = tailsafe(&[&args[..], &["--steps", "1500"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("safe_pendulum__sac_lag__0");
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("selection.json")).expect("selection.json")).expect("json");
+    assert_eq!(json["level"], serde_json::json!(5.0), "d − margin = 30 − 25");
+    assert_eq!(json["selection"]["candidates"].as_array().map(Vec::len), Some(3), "at 500, 1000 and 1500 steps");
+    let run_s = run.to_str().expect("utf-8 path");
+    let o = tailsafe(&["eval", "--run", run_s, "--episodes", "3", "--seed", "3000000"]);
+    assert!(o.status.success() && text(&o).contains("selected policy"), "{}", text(&o));
+    let o = tailsafe(&["eval", "--run", run_s, "--episodes", "3", "--seed", "3000000", "--policy", "last"]);
+    assert!(o.status.success() && text(&o).contains("last policy"), "{}", text(&o));
+    // Both reports reproduce their candidates' validation: the chosen one's and the last one's.
+    let report = |name: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(run.join(name)).expect("report")).expect("json")
+    };
+    let chosen = json["selection"]["chosen"].as_u64().expect("a chosen candidate") as usize;
+    let candidates = &json["selection"]["candidates"];
+    let mean = |r: &serde_json::Value| {
+        let returns = r["returns"].as_array().expect("returns");
+        returns.iter().filter_map(serde_json::Value::as_f64).sum::<f64>() / returns.len() as f64
+    };
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    assert!(close(mean(&report("eval_3.json")), candidates[chosen]["ret"].as_f64().expect("ret")));
+    assert!(close(mean(&report("eval_3-2.json")), candidates[2]["ret"].as_f64().expect("ret")));
+    fails_naming(&["eval", "--run", run_s, "--policy", "best"], "best");
+}

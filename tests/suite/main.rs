@@ -26,5 +26,6 @@ mod safe_pendulum_learning;
 mod safety_critic_chain;
 mod safety_layer;
 mod saute_sac;
+mod select;
 mod sweep;
 mod vec_env;

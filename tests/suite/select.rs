@@ -1,0 +1,209 @@
+#![cfg(feature = "training")]
+//! Choosing a run's policy among its snapshots on validation episodes (`[train.select]`,
+//! `tailsafe::select`): the chosen policy is the candidate the rule names and behaves as it
+//! did when it was validated; the run folder loads it (or the last policy on request); resuming
+//! continues the selection exactly; bad settings are errors that name them.
+
+use std::path::{Path, PathBuf};
+use tailsafe::algos::sac::SacConfig;
+use tailsafe::config::RunConfig;
+use tailsafe::env::EnvId;
+use tailsafe::eval::{EvalConfig, evaluate};
+use tailsafe::risk::{RiskLevel, TailStatsConfig};
+use tailsafe::run::{Algorithm, RunSpec};
+use tailsafe::select::{Candidate, PolicyChoice, SelectConfig, Selection};
+use tailsafe::train::TrainConfig;
+
+fn scratch(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("select-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// The validation episodes of the runs below.
+fn select(margin: f64) -> SelectConfig {
+    SelectConfig { from: 300, every: 300, episodes: 4, seed: 3_000_000, risk_level: None, margin }
+}
+
+/// A small SAC-Lagrangian run on the SafePendulum (d = 30) that selects among its snapshots.
+fn spec(total_steps: u64, margin: f64) -> RunSpec {
+    let mut spec = RunSpec::new(Algorithm::SacLag, EnvId::SafePendulum, 3);
+    spec.config.sac = SacConfig {
+        hidden: vec![16, 16],
+        batch_size: 32,
+        buffer_size: 5_000,
+        learning_starts: 150,
+        train_every: 2,
+        threads: 1,
+        ..SacConfig::default()
+    };
+    spec.config.train = TrainConfig {
+        total_steps,
+        eval_every: 400,
+        eval: EvalConfig {
+            episodes: 2,
+            tail: TailStatsConfig { bootstrap_resamples: 0, ..TailStatsConfig::default() },
+            ..EvalConfig::default()
+        },
+        progress_bar: false,
+        select: Some(select(margin)),
+        ..TrainConfig::default()
+    };
+    spec
+}
+
+/// The candidate the rule names, derived here from the candidates alone: the highest mean
+/// return among the qualified ones (the later at a tie), else the lowest CVaR (the earlier).
+fn rule(candidates: &[Candidate]) -> usize {
+    let qualified: Vec<usize> = (0..candidates.len()).filter(|&i| candidates[i].qualified).collect();
+    if qualified.is_empty() {
+        (0..candidates.len()).rev().min_by(|&a, &b| candidates[a].cvar.total_cmp(&candidates[b].cvar)).expect("one")
+    } else {
+        qualified.into_iter().max_by(|&a, &b| candidates[a].ret.total_cmp(&candidates[b].ret)).expect("one")
+    }
+}
+
+/// The validation evaluation of `choice` from `dir`: (mean return, CVaR_0.1).
+fn validate(spec: &RunSpec, dir: &Path, choice: PolicyChoice) -> (f64, f64) {
+    let (mut env, mut learner) = spec.load_policy(dir, &[], choice).expect("load the policy");
+    let cfg = EvalConfig {
+        episodes: 4,
+        seed: 3_000_000,
+        tail: TailStatsConfig { bootstrap_resamples: 0, ..TailStatsConfig::default() },
+        ..EvalConfig::default()
+    };
+    let report = evaluate(env.as_mut(), learner.as_mut(), &cfg).expect("evaluate");
+    (report.ret.mean, tailsafe::risk::cvar(&report.costs, 0.1).expect("cvar"))
+}
+
+#[test]
+fn the_run_keeps_the_candidate_the_rule_names_and_it_flies_as_validated() {
+    for margin in [0.0, 30.0] {
+        let dir = scratch(&format!("rule-{margin}"));
+        let s = spec(1_350, margin);
+        let mut trainer = s.trainer(Some(&dir)).expect("trainer");
+        let summary = trainer.run().expect("run");
+        let selection = summary.selection.expect("a selection");
+        let steps: Vec<u64> = selection.candidates.iter().map(|c| c.step).collect();
+        assert_eq!(steps, [300, 600, 900, 1_200, 1_350], "every 300 steps from 300, and the last step");
+        let level = 30.0 - margin;
+        for c in &selection.candidates {
+            assert_eq!(c.qualified, c.cvar <= level, "candidate at {}: CVaR {} against {level}", c.step, c.cvar);
+        }
+        let chosen = selection.chosen.expect("a chosen candidate");
+        eprintln!("margin {margin}: chose step {} of {:?}", selection.candidates[chosen].step, selection.candidates);
+        assert_eq!(chosen, rule(&selection.candidates), "margin {margin}: {:?}", selection.candidates);
+        // The chosen policy, loaded from the run folder, flies the validation episodes exactly as
+        // it did when it was chosen; the last policy flies them as the last candidate did.
+        let c = &selection.candidates[chosen];
+        assert_eq!(validate(&s, &dir, PolicyChoice::Selected), (c.ret, c.cvar), "the selected policy");
+        let last = selection.candidates.last().expect("a last candidate");
+        assert_eq!(validate(&s, &dir, PolicyChoice::Last), (last.ret, last.cvar), "the last policy");
+        // The run's final evaluation (eval.json) is the chosen policy's, and the trainer now holds it.
+        let (mut env, mut learner) = s.load_learner(&dir).expect("load");
+        let again = evaluate(env.as_mut(), learner.as_mut(), &s.train_config().eval).expect("evaluate");
+        assert_eq!(again, summary.final_eval, "eval.json is the selected policy's");
+        let held = evaluate(env.as_mut(), trainer.learner_mut(), &s.train_config().eval).expect("evaluate");
+        assert_eq!(held, summary.final_eval, "the trainer holds the selected policy");
+        // The run folder records it.
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("selection.json")).expect("selection.json")).expect("json");
+        assert_eq!(json["level"], serde_json::json!(level));
+        let recorded: Selection = serde_json::from_value(json["selection"].clone()).expect("a selection");
+        assert_eq!(recorded.candidates, selection.candidates);
+        let rows = tailsafe::train::read_progress(&dir.join("progress.csv")).expect("progress.csv");
+        let last_row = rows.last().expect("a row");
+        let column = |k: &str| last_row.iter().find(|(key, _)| key == k).map(|(_, v)| *v);
+        let crashes: u64 = selection.candidates.iter().map(|c| c.crashes).sum();
+        assert_eq!(column("select/validation_crashes"), Some(crashes as f64));
+        assert_eq!(column("select/chosen_step"), Some(c.step as f64));
+        // A finished trainer that holds the selected policy neither trains nor checkpoints.
+        let err = trainer.checkpoint().expect_err("no checkpoint").to_string();
+        assert!(err.contains("selected policy"), "{err}");
+        let err = trainer.run_until(2_000).expect_err("no training").to_string();
+        assert!(err.contains("resume"), "{err}");
+        drop(trainer);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+/// progress.csv without the `time/*` columns.
+fn rows(dir: &Path) -> Vec<Vec<String>> {
+    let csv = std::fs::read_to_string(dir.join("progress.csv")).expect("progress.csv");
+    let table: Vec<Vec<String>> = csv.lines().map(|l| l.split(',').map(String::from).collect()).collect();
+    let keep: Vec<usize> = (0..table[0].len()).filter(|&i| !table[0][i].starts_with("time/")).collect();
+    table.iter().map(|r| keep.iter().map(|&i| r[i].clone()).collect()).collect()
+}
+
+#[test]
+fn resuming_continues_the_selection_exactly() {
+    // Stopped mid-episode at a step off the candidates' schedule (its final candidate must be
+    // left out of the checkpoint) and resumed to the end, the run equals the uninterrupted one:
+    // candidates, chosen policy, rows and final evaluation.
+    let whole = scratch("whole");
+    spec(1_350, 0.0).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
+    for stop in [733, 900] {
+        let split = scratch(&format!("split-{stop}"));
+        let first = spec(stop, 0.0);
+        first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");
+        first.resume(&split, Some(1_350)).and_then(|mut t| t.run()).expect("second part");
+        for file in ["selection.json", "eval.json"] {
+            let read = |d: &Path| std::fs::read(d.join(file)).expect("file");
+            assert!(read(&split) == read(&whole), "{file} after stopping at {stop}");
+        }
+        assert_eq!(rows(&split), rows(&whole), "progress rows after stopping at {stop}");
+        let _ = std::fs::remove_dir_all(&split);
+    }
+    let _ = std::fs::remove_dir_all(&whole);
+}
+
+#[test]
+fn bad_selection_settings_are_errors_that_name_them() {
+    let err = |s: RunSpec| s.trainer(None).expect_err("invalid").to_string();
+    let mut s = spec(600, 0.0);
+    s.config.train.select = Some(SelectConfig { seed: 10_001, ..select(0.0) });
+    assert!(err(s).contains("overlap the evaluation's"), "validation episodes that are evaluation episodes");
+    let mut s = spec(600, 0.0);
+    s.config.train.select = Some(SelectConfig { every: 0, ..select(0.0) });
+    assert!(err(s).contains("select.every = 0"));
+    let s = spec(600, 31.0);
+    assert!(err(s).contains("select.margin = 31 exceeds the cost limit d = 30"));
+    // A trainer built without a run spec must be told α and d.
+    let s = spec(600, 0.0);
+    let env = s.make_env().expect("env");
+    let learner = s.learner(env.as_ref()).expect("learner");
+    let train = TrainConfig { select: Some(select(0.0)), ..TrainConfig::default() };
+    let e = tailsafe::train::Trainer::new(
+        tailsafe::env::SafePendulum::new(),
+        tailsafe::env::SafePendulum::new(),
+        learner,
+        train.clone(),
+        None,
+    )
+    .expect_err("no α")
+    .to_string();
+    assert!(e.contains("risk_level is not set"), "{e}");
+    let learner = s.learner(env.as_ref()).expect("learner");
+    let with_alpha = TrainConfig {
+        select: Some(SelectConfig { risk_level: Some(RiskLevel::TENTH), ..select(0.0) }),
+        ..TrainConfig::default()
+    };
+    let e = tailsafe::train::Trainer::new(
+        tailsafe::env::SafePendulum::new(),
+        tailsafe::env::SafePendulum::new(),
+        learner,
+        with_alpha,
+        None,
+    )
+    .expect_err("no d")
+    .to_string();
+    assert!(e.contains("cost limit d"), "{e}");
+    // An unknown key in the section is refused, naming it.
+    let e = RunConfig::from_toml_str("[train.select]\nfrom = 10\nevery_steps = 5\n", None).expect_err("unknown key");
+    assert!(e.to_string().contains("every_steps"), "{e}");
+    // The comparison refuses validation episodes that are its final evaluation's.
+    let mut cfg = tailsafe::compare::ComparisonConfig::new(EnvId::SafePendulum);
+    cfg.config.train.select = Some(SelectConfig { seed: 1_000_400, ..select(0.0) });
+    let e = cfg.validate().expect_err("overlap").to_string();
+    assert!(e.contains("overlap the final evaluation"), "{e}");
+}

@@ -1,24 +1,19 @@
-//! An experiment, not a feature: would choosing the final policy among training snapshots, on
-//! validation episodes, keep the CVaR constraint where the last policy does not?
+//! What choosing the run's policy among its snapshots does: the selected policy against the
+//! last one, both on the final evaluation's episodes.
 //!
 //! ```bash
 //! cargo run --release --example snapshot_selection -- --algos cvar_sac --seed-list 0,1,2,3,4 \
 //!     --episodes 1000 --config configs/drone_hover_setpoint_pid.toml
 //! ```
 //!
-//! Each seed trains exactly as in `mean_vs_cvar` (the same comparison flags and configuration;
-//! training in chunks gives the same run, so the last snapshot is that example's final policy).
-//! Every `--every` steps from `--from` on, the policy is evaluated deterministically on
-//! `--episodes` *validation* episodes (test-mode resets from `--validation-seed` on, disjoint
-//! from the final evaluation's) and on the final evaluation's own episodes. The selection sees
-//! only the validation episodes. It takes the snapshot with the highest validation return among
-//! those whose validation CVaR_α of episode cost is at most `--select-below` (default: d minus
-//! the configuration's `[sac.episode_constraint] margin`, the level its multiplier is trained
-//! against), or the lowest validation CVaR if none is. The summary
-//! compares the selected snapshot with the last one on the final-evaluation episodes, against
-//! the scripted hover frontier. It is the candidate-selection-then-safety-test pattern of
-//! Seldonian algorithms (Thomas et al. 2019, "Preventing undesirable behavior of intelligent
-//! machines", Science). The trainer does not do this yet: there is no such option.
+//! The configuration must have a `[train.select]` section (`tailsafe::select`). Each seed
+//! trains as in `mean_vs_cvar` with it, and this example makes the trainer's choice itself, in
+//! chunks (training in chunks gives the same run): at every candidate step it validates the
+//! policy with [`Candidate::of`] and [`Selection::consider`], the trainer's own rule, on the
+//! section's validation episodes. It also evaluates every snapshot on the final evaluation's
+//! episodes, which the choice never sees. The selected snapshot is then the policy
+//! `mean_vs_cvar` reports for the same configuration, and the summary sets it against the last
+//! snapshot, on the same episodes, against the scripted hover frontier.
 //!
 //! The validation episodes are flights, and their crashes count against training-time safety
 //! as much as the training episodes' do. The summary prints their count.
@@ -28,27 +23,15 @@ use std::path::Path;
 use std::time::Instant;
 use tailsafe::compare::{self, CompareArgs};
 use tailsafe::eval::{EvalReport, evaluate};
-use tailsafe::risk::TailStats;
+use tailsafe::risk::{TailStats, TailStatsConfig};
+use tailsafe::select::{Candidate, Selection};
 
-/// Snapshot selection on validation episodes (see the module documentation).
+/// The selected snapshot against the last one (see the module documentation).
 #[derive(Parser, Debug)]
 #[command(name = "snapshot_selection")]
 struct Args {
     #[command(flatten)]
     compare: CompareArgs,
-    /// The first snapshot's step.
-    #[arg(long, default_value_t = 60_000)]
-    from: u64,
-    /// Steps between snapshots (the last one is at the run's total steps).
-    #[arg(long, default_value_t = 10_000)]
-    every: u64,
-    /// The first validation episode's reset seed.
-    #[arg(long, default_value_t = 3_000_000)]
-    validation_seed: u64,
-    /// A snapshot qualifies when its validation CVaR_α is at most this (default: d − the
-    /// episode constraint's margin).
-    #[arg(long)]
-    select_below: Option<f64>,
 }
 
 /// The learner's configuration file when `--config` is not given (as in `mean_vs_cvar`).
@@ -63,25 +46,13 @@ struct Snapshot {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
-    if args.every == 0 {
-        return Err("--every 0 must be at least 1".into());
-    }
     let cfg = args.compare.comparison(Some(Path::new(CONFIG)))?;
+    if cfg.config.train.select.is_none() {
+        return Err("the configuration has no [train.select] section: nothing to select".into());
+    }
     let alpha = cfg.risk_level.get();
     let limit = cfg.cost_limit()?;
-    let margin = cfg.config.sac.episode_constraint.as_ref().map_or(0.0, |e| e.margin);
-    let below = args.select_below.unwrap_or(limit - margin);
     let test_cfg = cfg.final_eval()?;
-    let validation_cfg = tailsafe::eval::EvalConfig { seed: args.validation_seed, ..test_cfg.clone() };
-    let test_end = test_cfg.seed.saturating_add(test_cfg.episodes as u64);
-    let validation_end = validation_cfg.seed.saturating_add(validation_cfg.episodes as u64);
-    if validation_cfg.seed < test_end && test_cfg.seed < validation_end {
-        return Err(format!(
-            "the validation episodes ({}..{validation_end}) overlap the final evaluation's ({}..{test_end})",
-            validation_cfg.seed, test_cfg.seed
-        )
-        .into());
-    }
     let started = Instant::now();
     let frontier = compare::hover_frontier(&cfg, |line| println!("{line}"))?;
     let cvar = |r: &EvalReport| r.cost.cvar(alpha).unwrap_or(f64::NAN);
@@ -106,18 +77,39 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (mut last_gaps, mut chosen_gaps) = (Vec::new(), Vec::new());
         let (mut last_returns, mut chosen_returns) = (Vec::new(), Vec::new());
         let mut lines = Vec::new();
+        let mut below = f64::NAN;
         for &seed in &cfg.seeds {
-            let spec = cfg.spec(method, seed);
+            // The run's selection, as the trainer would resolve it; the trainer itself trains
+            // without it, and the candidates are taken here on the same schedule.
+            let mut spec = cfg.spec(method, seed);
+            let train = spec.train_config();
+            let (select, (level, risk)) = match (&train.select, train.selection_level()?) {
+                (Some(select), Some(level)) => (select.clone(), level),
+                _ => return Err("no selection to make".into()),
+            };
+            below = level;
+            let validation_cfg = tailsafe::eval::EvalConfig {
+                episodes: select.episodes,
+                seed: select.seed,
+                deterministic: train.eval.deterministic,
+                tail: TailStatsConfig { bootstrap_resamples: 0, ..train.eval.tail.clone() },
+            };
+            spec.config.train.select = None;
             let mut env = spec.make_env()?;
             let mut trainer = spec.trainer(None)?;
             let total = spec.config.train.total_steps;
             let mut snapshots: Vec<Snapshot> = Vec::new();
-            let mut step = args.from.min(total);
+            let mut selection = Selection::new(select.from);
+            let mut chosen = None;
+            let mut step = select.from.min(total);
             loop {
                 trainer.run_until(step)?;
                 let validation = evaluate(env.as_mut(), trainer.learner_mut(), &validation_cfg)?;
                 let test = evaluate(env.as_mut(), trainer.learner_mut(), &test_cfg)?;
                 validation_crashes += validation.crashed.iter().filter(|c| **c).count();
+                if selection.consider(Candidate::of(step, &validation, risk, level)?) {
+                    chosen = Some(snapshots.len());
+                }
                 println!(
                     "{} seed {seed} step {step}: validation CVaR_{alpha} {:.2} return {:.1}; final-evaluation \
                      episodes CVaR_{alpha} {:.2} return {:.1} ({}, {:.0} s)",
@@ -133,13 +125,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 if step >= total {
                     break;
                 }
-                step = step.saturating_add(args.every).min(total);
+                step = step.saturating_add(select.every).min(total);
             }
-            let qualified = snapshots.iter().filter(|s| cvar(&s.validation) <= below);
-            let chosen = qualified
-                .max_by(|a, b| a.validation.ret.mean.total_cmp(&b.validation.ret.mean))
-                .or_else(|| snapshots.iter().min_by(|a, b| cvar(&a.validation).total_cmp(&cvar(&b.validation))))
-                .ok_or("no snapshots")?;
+            let chosen = chosen.and_then(|i| snapshots.get(i)).ok_or("no snapshots")?;
             let last = snapshots.last().ok_or("no snapshots")?;
             let (lg, cg) = (gap(cvar(&last.test), last.test.ret.mean), gap(cvar(&chosen.test), chosen.test.ret.mean));
             lines.push(format!(

@@ -507,9 +507,7 @@ impl LoopState {
         row.push(("train/crashes".into(), self.safety.crashes as f64));
         row.push(("train/interventions".into(), self.safety.interventions as f64));
         if selecting {
-            row.push(("select/validation_crashes".into(), self.selection.validation_crashes() as f64));
-            let chosen = self.selection.chosen().map_or(f64::NAN, |c| c.step as f64);
-            row.push(("select/chosen_step".into(), chosen));
+            row.extend(selection_columns(&self.selection));
         }
         row.push(("time/sps".into(), (n - s0) as f64 / secs));
         row.push(("time/update_share".into(), (update_secs - u0) / secs));
@@ -532,6 +530,15 @@ impl LoopState {
             _ => false,
         }
     }
+}
+
+/// The `select/*` columns of a row: the validation crashes so far and the step of the chosen
+/// candidate (NaN, an empty cell, before the first).
+fn selection_columns(selection: &Selection) -> [(String, f64); 2] {
+    [
+        ("select/validation_crashes".into(), selection.validation_crashes() as f64),
+        ("select/chosen_step".into(), selection.chosen().map_or(f64::NAN, |c| c.step as f64)),
+    ]
 }
 
 /// A progress bar from `position` to `target` labelled `prefix`, or `None` when `cfg` turns it
@@ -1168,6 +1175,20 @@ impl<L: Learner + ?Sized> Trainer<L> {
                 }
             };
             let n = self.state.step;
+            // Validate a candidate for the run's policy if one is due (before the row, which
+            // records the selection).
+            if let (Some((level, alpha)), Some(every)) = (selection, self.cfg.select.as_ref().map(|s| s.every)) {
+                let scheduled = n >= self.state.selection.next;
+                if scheduled || n >= self.cfg.total_steps {
+                    if !scheduled {
+                        self.unscheduled_selection = Some((self.state.selection.clone(), self.selected.clone()));
+                    }
+                    self.consider_candidate(level, alpha)?;
+                    if scheduled {
+                        self.state.selection.next = n.saturating_add(every);
+                    }
+                }
+            }
             // Evaluate and log a row.
             let scheduled = n >= self.state.next_eval;
             if scheduled || n >= self.cfg.total_steps {
@@ -1199,19 +1220,6 @@ impl<L: Learner + ?Sized> Trainer<L> {
                 if scheduled {
                     let every = if self.cfg.eval_every == 0 { u64::MAX } else { self.cfg.eval_every };
                     self.state.next_eval = n.saturating_add(every);
-                }
-            }
-            // Validate a candidate for the run's policy if one is due.
-            if let (Some((level, alpha)), Some(every)) = (selection, self.cfg.select.as_ref().map(|s| s.every)) {
-                let scheduled = n >= self.state.selection.next;
-                if scheduled || n >= self.cfg.total_steps {
-                    if !scheduled {
-                        self.unscheduled_selection = Some((self.state.selection.clone(), self.selected.clone()));
-                    }
-                    self.consider_candidate(level, alpha)?;
-                    if scheduled {
-                        self.state.selection.next = n.saturating_add(every);
-                    }
                 }
             }
             // Checkpoint at an episode boundary if one is due.
@@ -1448,6 +1456,17 @@ impl<L: Learner + ?Sized> Trainer<L> {
         if let Some((selection, snapshot)) = &self.unscheduled_selection {
             loop_state.selection = selection.clone();
             selected = snapshot.as_ref();
+            // A row kept at this step records the selection as the uninterrupted run's does.
+            if self.unscheduled_row.is_none()
+                && let Some(row) = loop_state.rows.last_mut()
+                && row.first().is_some_and(|(k, v)| k == "steps" && *v == self.state.step as f64)
+            {
+                for (key, value) in selection_columns(selection) {
+                    if let Some(cell) = row.iter_mut().find(|(k, _)| *k == key) {
+                        cell.1 = value;
+                    }
+                }
+            }
         }
         let selected = selected.map(|snapshot| {
             let (state, named) = snapshot.for_checkpoint();

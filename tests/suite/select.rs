@@ -137,12 +137,13 @@ fn rows(dir: &Path) -> Vec<Vec<String>> {
 
 #[test]
 fn resuming_continues_the_selection_exactly() {
-    // Stopped mid-episode at a step off the candidates' schedule (its final candidate must be
-    // left out of the checkpoint) and resumed to the end, the run equals the uninterrupted one:
-    // candidates, chosen policy, rows and final evaluation.
+    // Stopped at a step off the candidates' schedule (mid-episode at 733; at 800, on the rows'
+    // schedule: the final candidate must be left out of the checkpoint, and out of the kept
+    // row's select/* cells) or on it (900), and resumed to the end, the run equals the
+    // uninterrupted one: candidates, chosen policy, rows and final evaluation.
     let whole = scratch("whole");
     spec(1_350, 0.0).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
-    for stop in [733, 900] {
+    for stop in [733, 800, 900] {
         let split = scratch(&format!("split-{stop}"));
         let first = spec(stop, 0.0);
         first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");
@@ -206,4 +207,29 @@ fn bad_selection_settings_are_errors_that_name_them() {
     cfg.config.train.select = Some(SelectConfig { seed: 1_000_400, ..select(0.0) });
     let e = cfg.validate().expect_err("overlap").to_string();
     assert!(e.contains("overlap the final evaluation"), "{e}");
+}
+
+#[test]
+fn the_select_hover_config_is_the_pid_one_with_its_two_changes() {
+    // configs/drone_hover_setpoint_select.toml repeats the PID file's values without their
+    // comments; it must not drift from them.
+    let file = |name: &str| Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(name);
+    for env in [EnvId::Drone, EnvId::SafePendulum] {
+        let pid = RunConfig::from_file(&file("drone_hover_setpoint_pid.toml"), Some(env)).expect("the PID config");
+        let mut with = RunConfig::from_file(&file("drone_hover_setpoint_select.toml"), Some(env)).expect("select");
+        let episode = with.sac.episode_constraint.as_mut().expect("an episode constraint");
+        assert_eq!(episode.cost_gamma, 0.995);
+        episode.cost_gamma = pid.sac.episode_constraint.as_ref().expect("an episode constraint").cost_gamma;
+        let select = with.train.select.take().expect("a [train.select] section");
+        let want = SelectConfig {
+            from: 60_000,
+            every: 10_000,
+            episodes: 1000,
+            seed: 3_000_000,
+            risk_level: None,
+            margin: 3.0,
+        };
+        assert_eq!(select, want);
+        assert_eq!(with, pid, "{env}: every other value as in the PID config");
+    }
 }

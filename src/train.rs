@@ -532,13 +532,15 @@ impl LoopState {
     }
 }
 
-/// The `select/*` columns of a row: the validation crashes so far and the step of the chosen
-/// candidate (NaN, an empty cell, before the first).
-fn selection_columns(selection: &Selection) -> [(String, f64); 2] {
-    [
-        ("select/validation_crashes".into(), selection.validation_crashes() as f64),
-        ("select/chosen_step".into(), selection.chosen().map_or(f64::NAN, |c| c.step as f64)),
-    ]
+/// The `select/*` columns of a row: the validation crashes so far and, once there is one, the
+/// step of the chosen candidate (no cell before: a checkpoint's rows hold no NaN, which JSON
+/// cannot).
+fn selection_columns(selection: &Selection) -> Vec<(String, f64)> {
+    let mut columns = vec![("select/validation_crashes".to_string(), selection.validation_crashes() as f64)];
+    if let Some(chosen) = selection.chosen() {
+        columns.push(("select/chosen_step".into(), chosen.step as f64));
+    }
+    columns
 }
 
 /// A progress bar from `position` to `target` labelled `prefix`, or `None` when `cfg` turns it
@@ -1461,11 +1463,8 @@ impl<L: Learner + ?Sized> Trainer<L> {
                 && let Some(row) = loop_state.rows.last_mut()
                 && row.first().is_some_and(|(k, v)| k == "steps" && *v == self.state.step as f64)
             {
-                for (key, value) in selection_columns(selection) {
-                    if let Some(cell) = row.iter_mut().find(|(k, _)| *k == key) {
-                        cell.1 = value;
-                    }
-                }
+                row.retain(|(k, _)| !k.starts_with("select/"));
+                row.extend(selection_columns(selection));
             }
         }
         let selected = selected.map(|snapshot| {

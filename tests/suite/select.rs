@@ -22,7 +22,7 @@ fn scratch(name: &str) -> PathBuf {
 
 /// The validation episodes of the runs below.
 fn select(margin: f64) -> SelectConfig {
-    SelectConfig { from: 300, every: 300, episodes: 4, seed: 3_000_000, risk_level: None, margin }
+    SelectConfig { from: 500, every: 300, episodes: 4, seed: 3_000_000, risk_level: None, margin }
 }
 
 /// A small SAC-Lagrangian run on the SafePendulum (d = 30) that selects among its snapshots.
@@ -85,7 +85,7 @@ fn the_run_keeps_the_candidate_the_rule_names_and_it_flies_as_validated() {
         let summary = trainer.run().expect("run");
         let selection = summary.selection.expect("a selection");
         let steps: Vec<u64> = selection.candidates.iter().map(|c| c.step).collect();
-        assert_eq!(steps, [300, 600, 900, 1_200, 1_350], "every 300 steps from 300, and the last step");
+        assert_eq!(steps, [500, 800, 1_100, 1_350], "every 300 steps from 500, and the last step");
         let level = 30.0 - margin;
         for c in &selection.candidates {
             assert_eq!(c.qualified, c.cvar <= level, "candidate at {}: CVaR {} against {level}", c.step, c.cvar);
@@ -137,13 +137,14 @@ fn rows(dir: &Path) -> Vec<Vec<String>> {
 
 #[test]
 fn resuming_continues_the_selection_exactly() {
-    // Stopped at a step off the candidates' schedule (mid-episode at 733; at 800, on the rows'
+    // Rows every 400 steps, candidates at 500, 800, 1100 (the row at 400 has no chosen step).
+    // Stopped at a step off the candidates' schedule (mid-episode at 733; at 1200, on the rows'
     // schedule: the final candidate must be left out of the checkpoint, and out of the kept
-    // row's select/* cells) or on it (900), and resumed to the end, the run equals the
+    // row's select/* cells) or on it (1100), and resumed to the end, the run equals the
     // uninterrupted one: candidates, chosen policy, rows and final evaluation.
     let whole = scratch("whole");
     spec(1_350, 0.0).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
-    for stop in [733, 800, 900] {
+    for stop in [733, 1_100, 1_200] {
         let split = scratch(&format!("split-{stop}"));
         let first = spec(stop, 0.0);
         first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");

@@ -13,6 +13,7 @@
 //! | [`nn`] | networks and the training hot path; [`nn::GaussianSafetyCritic`], the CVaR critic as a component |
 //! | [`algos`] | SAC, SAC-Lagrangian and WCSAC ([`algos::sac`], [`algos::wcsac`]), Sauté SAC (SAC on [`envs::Saute`]), CPO ([`algos::cpo`]), the tabular Lyapunov methods SPI/SVI with their baselines and a shield ([`algos::lyapunov`]) |
 //! | [`train`], [`eval`], [`checkpoint`] | the training loop, deterministic evaluation with tail statistics, atomic checkpoints with exact resume |
+//! | [`select`] | choosing a run's policy among its snapshots on validation episodes (`[train.select]`) |
 //! | [`env`], [`envs`] | the environment registry; the environments crate (Pendulum, SafePendulum, the gusty drone, wrappers) |
 //! | [`config`] | TOML configuration files with per-environment overrides |
 //! | [`run`], [`compare`], [`report`] | runs by name, multi-seed comparisons of algorithms at one cost limit, tables and PNG plots |

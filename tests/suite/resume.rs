@@ -48,7 +48,7 @@ fn spec(algorithm: Algorithm, env: EnvId, total_steps: u64) -> RunSpec {
 }
 
 /// progress.csv without the `time/*` columns.
-fn rows(dir: &Path) -> Vec<Vec<String>> {
+pub(crate) fn rows(dir: &Path) -> Vec<Vec<String>> {
     let csv = std::fs::read_to_string(dir.join("progress.csv")).expect("progress.csv");
     let table: Vec<Vec<String>> = csv.lines().map(|l| l.split(',').map(String::from).collect()).collect();
     let keep: Vec<usize> = (0..table[0].len()).filter(|&i| !table[0][i].starts_with("time/")).collect();

@@ -127,14 +127,6 @@ fn the_run_keeps_the_candidate_the_rule_names_and_it_flies_as_validated() {
     }
 }
 
-/// progress.csv without the `time/*` columns.
-fn rows(dir: &Path) -> Vec<Vec<String>> {
-    let csv = std::fs::read_to_string(dir.join("progress.csv")).expect("progress.csv");
-    let table: Vec<Vec<String>> = csv.lines().map(|l| l.split(',').map(String::from).collect()).collect();
-    let keep: Vec<usize> = (0..table[0].len()).filter(|&i| !table[0][i].starts_with("time/")).collect();
-    table.iter().map(|r| keep.iter().map(|&i| r[i].clone()).collect()).collect()
-}
-
 #[test]
 fn resuming_continues_the_selection_exactly() {
     // Rows every 400 steps, candidates at 500, 800, 1100 (the row at 400 has no chosen step).
@@ -153,6 +145,7 @@ fn resuming_continues_the_selection_exactly() {
             let read = |d: &Path| std::fs::read(d.join(file)).expect("file");
             assert!(read(&split) == read(&whole), "{file} after stopping at {stop}");
         }
+        let rows = crate::resume::rows;
         assert_eq!(rows(&split), rows(&whole), "progress rows after stopping at {stop}");
         let _ = std::fs::remove_dir_all(&split);
     }

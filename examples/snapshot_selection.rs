@@ -23,7 +23,7 @@ use std::path::Path;
 use std::time::Instant;
 use tailsafe::compare::{self, CompareArgs};
 use tailsafe::eval::{EvalReport, evaluate};
-use tailsafe::risk::{TailStats, TailStatsConfig};
+use tailsafe::risk::TailStats;
 use tailsafe::select::{Candidate, Selection};
 
 /// The selected snapshot against the last one (see the module documentation).
@@ -88,12 +88,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 _ => return Err("no selection to make".into()),
             };
             below = level;
-            let validation_cfg = tailsafe::eval::EvalConfig {
-                episodes: select.episodes,
-                seed: select.seed,
-                deterministic: train.eval.deterministic,
-                tail: TailStatsConfig { bootstrap_resamples: 0, ..train.eval.tail.clone() },
-            };
+            let validation_cfg = select.validation_eval(&train.eval);
             spec.config.train.select = None;
             let mut env = spec.make_env()?;
             let mut trainer = spec.trainer(None)?;

@@ -120,6 +120,19 @@ impl SelectConfig {
     }
 }
 
+impl SelectConfig {
+    /// The validation evaluation of a run evaluated by `eval`: this section's episodes and
+    /// seeds, `eval`'s mode and tail statistics without bootstrap (only the point CVaR is used).
+    pub fn validation_eval(&self, eval: &crate::eval::EvalConfig) -> crate::eval::EvalConfig {
+        crate::eval::EvalConfig {
+            episodes: self.episodes,
+            seed: self.seed,
+            deterministic: eval.deterministic,
+            tail: crate::risk::TailStatsConfig { bootstrap_resamples: 0, ..eval.tail.clone() },
+        }
+    }
+}
+
 /// Whether the seed ranges `[a, a + n)` and `[b, b + m)` overlap.
 pub fn overlap((a, n): (u64, usize), (b, m): (u64, usize)) -> bool {
     a < b.saturating_add(m as u64) && b < a.saturating_add(n as u64)

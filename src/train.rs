@@ -1130,14 +1130,8 @@ impl<L: Learner + ?Sized> Trainer<L> {
         let Some(select) = &self.cfg.select else {
             return Ok(());
         };
-        // 1. Evaluate on the validation episodes (their own seeds; no bootstrap: only the
-        //    point CVaR is used).
-        let validation = EvalConfig {
-            episodes: select.episodes,
-            seed: select.seed,
-            deterministic: self.cfg.eval.deterministic,
-            tail: crate::risk::TailStatsConfig { bootstrap_resamples: 0, ..self.cfg.eval.tail.clone() },
-        };
+        // 1. Evaluate on the validation episodes.
+        let validation = select.validation_eval(&self.cfg.eval);
         let report = evaluate(self.eval_env.as_mut(), self.learner.as_mut(), &validation)?;
         // 2. Compare with the chosen one; keep this policy's state if it wins.
         let candidate = Candidate::of(self.state.step, &report, alpha, level)?;

@@ -819,6 +819,20 @@ impl HoverFrontier {
     }
 }
 
+/// The mean of the seeds' gaps to the frontier, with the half width of its 95% t-interval over
+/// the seeds when there are two or more ([`crate::sweep::SeedInterval`]): `-2.9 ± 2.3 (95%
+/// t-interval over the seeds)`. The interval is over training seeds only: each seed's gap is taken
+/// as exact, its evaluation noise is in the spread between seeds.
+fn gap_mean_text(gaps: &[f64]) -> String {
+    match crate::sweep::SeedInterval::of(gaps) {
+        Ok(crate::sweep::SeedInterval { mean, half_width: Some(h), .. }) => {
+            format!("{mean:+.1} ± {h:.1} (95% t-interval over the seeds)")
+        }
+        Ok(i) => format!("{:+.1}", i.mean),
+        Err(e) => format!("not computed ({e})"),
+    }
+}
+
 /// An altitude with at least one decimal: `1.0`, `0.35`.
 fn altitude_text(altitude: f64) -> String {
     if (altitude * 10.0).round() == altitude * 10.0 { format!("{altitude:.1}") } else { format!("{altitude}") }
@@ -1108,11 +1122,11 @@ impl Comparison {
                 ));
             }
             if !gaps.is_empty() {
-                let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
                 let above = gaps.iter().filter(|g| **g > 0.0).count();
                 out.push_str(&format!(
-                    "  - per seed, return minus the frontier's at the seed's CVaR: mean {mean:+.1}, {above} of {} seeds \
+                    "  - per seed, return minus the frontier's at the seed's CVaR: mean {}, {above} of {} seeds \
                      above it (seeds outside the frontier's CVaR range are left out).\n",
+                    gap_mean_text(&gaps),
                     gaps.len()
                 ));
             }
@@ -1510,6 +1524,18 @@ mod tests {
         }
         assert_eq!(judged, 2, "both stand-ins lie inside the frontier's CVaR range: {summary}");
         assert!(summary.contains(" of 2 seeds above it (seeds outside"), "{summary}");
+        // Two seeds: the mean gap carries its t-interval over the seeds (t_{0.975, 1} = 12.706).
+        let gaps: Vec<f64> = comparison.runs[0]
+            .seeds
+            .iter()
+            .filter_map(|run| {
+                let cvar = run.report.cost.cvar(0.1)?;
+                Some(run.report.ret.mean - f.return_at(cvar)?)
+            })
+            .collect();
+        let (mean, half) = ((gaps[0] + gaps[1]) / 2.0, 12.706 * (gaps[0] - gaps[1]).abs() / 2.0);
+        let text = format!("mean {mean:+.1} ± {half:.1} (95% t-interval over the seeds), ");
+        assert!(summary.contains(&text), "{text} in {summary}");
         assert!(
             ["beats the hover frontier by", "below the hover frontier by", "on the hover frontier", "outside"]
                 .iter()

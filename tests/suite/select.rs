@@ -5,7 +5,7 @@
 //! continues the selection exactly; bad settings are errors that name them.
 
 use std::path::{Path, PathBuf};
-use tailsafe::algos::sac::SacConfig;
+use tailsafe::algos::sac::{Entropy, SacConfig};
 use tailsafe::config::RunConfig;
 use tailsafe::env::EnvId;
 use tailsafe::eval::{EvalConfig, evaluate};
@@ -225,5 +225,22 @@ fn the_select_hover_config_is_the_pid_one_with_its_two_changes() {
         };
         assert_eq!(select, want);
         assert_eq!(with, pid, "{env}: every other value as in the PID config");
+    }
+}
+
+#[test]
+fn the_explore_hover_config_is_the_select_one_with_its_two_changes() {
+    // configs/drone_hover_setpoint_explore.toml repeats the select file's values with a longer
+    // reward horizon and a wider exploration target; it must not drift from them otherwise.
+    let file = |name: &str| Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(name);
+    for env in [EnvId::Drone, EnvId::SafePendulum] {
+        let select = RunConfig::from_file(&file("drone_hover_setpoint_select.toml"), Some(env)).expect("select");
+        let mut with = RunConfig::from_file(&file("drone_hover_setpoint_explore.toml"), Some(env)).expect("explore");
+        assert_eq!((select.sac.gamma, with.sac.gamma), (0.99, 0.995));
+        with.sac.gamma = select.sac.gamma;
+        assert_eq!(select.sac.entropy, Entropy::default());
+        assert_eq!(with.sac.entropy, Entropy::Auto { initial: 1.0, target: Some(0.0), lr: 3e-4 });
+        with.sac.entropy = select.sac.entropy;
+        assert_eq!(with, select, "{env}: every other value as in the select config");
     }
 }

@@ -179,7 +179,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (mut blocks, mut starts, mut at_50, mut ends) = (vec![Vec::new(); 10], Vec::new(), Vec::new(), Vec::new());
         let mut offset = 0;
         for &len in &report.lengths {
-            let len = len as usize;
             let episode = &setpoints[offset..offset + len];
             for (t, s) in episode.iter().enumerate() {
                 blocks[(t / 25).min(9)].push(*s);

@@ -203,14 +203,21 @@ fn bad_selection_settings_are_errors_that_name_them() {
     assert!(e.contains("overlap the final evaluation"), "{e}");
 }
 
+/// Two files of `configs/`, each loaded for the drone and for the SafePendulum (whose
+/// `[env.safe_pendulum]` overrides apply): `(env, base, variant)` per environment.
+fn config_pairs(base: &str, variant: &str) -> Vec<(EnvId, RunConfig, RunConfig)> {
+    let load = |name: &str, env| {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(name);
+        RunConfig::from_file(&path, Some(env)).unwrap_or_else(|e| panic!("{name}: {e}"))
+    };
+    [EnvId::Drone, EnvId::SafePendulum].into_iter().map(|env| (env, load(base, env), load(variant, env))).collect()
+}
+
 #[test]
 fn the_select_hover_config_is_the_pid_one_with_its_two_changes() {
     // configs/drone_hover_setpoint_select.toml repeats the PID file's values without their
     // comments; it must not drift from them.
-    let file = |name: &str| Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(name);
-    for env in [EnvId::Drone, EnvId::SafePendulum] {
-        let pid = RunConfig::from_file(&file("drone_hover_setpoint_pid.toml"), Some(env)).expect("the PID config");
-        let mut with = RunConfig::from_file(&file("drone_hover_setpoint_select.toml"), Some(env)).expect("select");
+    for (env, pid, mut with) in config_pairs("drone_hover_setpoint_pid.toml", "drone_hover_setpoint_select.toml") {
         let episode = with.sac.episode_constraint.as_mut().expect("an episode constraint");
         assert_eq!(episode.cost_gamma, 0.995);
         episode.cost_gamma = pid.sac.episode_constraint.as_ref().expect("an episode constraint").cost_gamma;
@@ -232,10 +239,8 @@ fn the_select_hover_config_is_the_pid_one_with_its_two_changes() {
 fn the_explore_hover_config_is_the_select_one_with_its_two_changes() {
     // configs/drone_hover_setpoint_explore.toml repeats the select file's values with a longer
     // reward horizon and a wider exploration target; it must not drift from them otherwise.
-    let file = |name: &str| Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(name);
-    for env in [EnvId::Drone, EnvId::SafePendulum] {
-        let select = RunConfig::from_file(&file("drone_hover_setpoint_select.toml"), Some(env)).expect("select");
-        let mut with = RunConfig::from_file(&file("drone_hover_setpoint_explore.toml"), Some(env)).expect("explore");
+    for (env, select, mut with) in config_pairs("drone_hover_setpoint_select.toml", "drone_hover_setpoint_explore.toml")
+    {
         assert_eq!((select.sac.gamma, with.sac.gamma), (0.99, 0.995));
         with.sac.gamma = select.sac.gamma;
         assert_eq!(select.sac.entropy, Entropy::default());

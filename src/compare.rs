@@ -820,12 +820,12 @@ impl HoverFrontier {
 }
 
 /// The mean of the seeds' gaps to the frontier, with the half width of its 95% t-interval over
-/// the seeds when there are two or more ([`crate::sweep::SeedInterval`]): `-2.9 ± 2.3 (95%
+/// the seeds when there are two or more ([`crate::report::SeedInterval`]): `-2.9 ± 2.3 (95%
 /// t-interval over the seeds)`. The interval is over training seeds only: each seed's gap is taken
 /// as exact, its evaluation noise is in the spread between seeds.
 fn gap_mean_text(gaps: &[f64]) -> String {
-    match crate::sweep::SeedInterval::of(gaps) {
-        Ok(crate::sweep::SeedInterval { mean, half_width: Some(h), .. }) => {
+    match crate::report::SeedInterval::of(gaps) {
+        Ok(crate::report::SeedInterval { mean, half_width: Some(h), .. }) => {
             format!("{mean:+.1} ± {h:.1} (95% t-interval over the seeds)")
         }
         Ok(i) => format!("{:+.1}", i.mean),

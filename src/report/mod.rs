@@ -64,8 +64,9 @@
 //!
 //! ## Layout
 //! Two private submodules hold the code: `tables` (the comparison table and its Markdown, CSV and
-//! JSON forms) and `plots` (the plotters PNG code). Every item is re-exported here, so
-//! `tailsafe::report::X` is the one public path.
+//! JSON forms, and [`SeedInterval`], the t-interval of a mean over seeds) and `plots` (the
+//! plotters PNG code). Every item is re-exported here, so `tailsafe::report::X` is the one public
+//! path (`tailsafe::sweep` re-exports [`SeedInterval`] too, where it was first).
 
 mod plots;
 mod tables;
@@ -74,5 +75,5 @@ pub use plots::{
     CostSample, CurvePanel, LearningCurve, ReferenceFrontier, RiskReturnPoints, plot_by_parameter,
     plot_cost_distribution, plot_cost_tail, plot_learning_curves, plot_return_vs_cvar, series_color,
 };
-pub use tables::{ComparisonRow, ComparisonTable, Episodes, Normalised, TrainSafety, Verdict};
+pub use tables::{ComparisonRow, ComparisonTable, Episodes, Normalised, SeedInterval, TrainSafety, Verdict};
 pub(crate) use tables::{csv_field, padded_markdown};

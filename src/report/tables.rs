@@ -5,6 +5,7 @@ use crate::eval::{EvalReport, return_config};
 use crate::risk::{BoundMethod, Bounds, DistributionFree, RiskLevel, RiskMeasure, TailStats, TailStatsConfig};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
+use statrs::distribution::{ContinuousCDF, StudentsT};
 use std::fmt;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -695,6 +696,62 @@ pub(crate) fn padded_markdown(header: &[String], rows: &[Vec<String>], text_colu
 /// A CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
 pub(crate) fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
+}
+
+/// A mean over seeds and the half width of its t-based 95% confidence interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct SeedInterval {
+    /// The mean over seeds.
+    pub mean: f64,
+    /// The number of seeds.
+    pub n: usize,
+    /// t_{0.975, n−1}·s/√n (`None` for one seed).
+    pub half_width: Option<f64>,
+}
+
+impl SeedInterval {
+    /// The mean of `values` (one per seed) and its interval; no values is an error.
+    ///
+    /// ```
+    /// use tailsafe::report::SeedInterval;
+    /// let i = SeedInterval::of(&[1.0, 2.0, 3.0])?;
+    /// assert_eq!(i.mean, 2.0);
+    /// // s = 1, t_{0.975, 2} = 4.303: 4.303 / √3 = 2.484
+    /// assert!(i.half_width.is_some_and(|h| (h - 2.484).abs() < 1e-3));
+    /// assert_eq!(SeedInterval::of(&[5.0])?.half_width, None);
+    /// # Ok::<(), tailsafe::Error>(())
+    /// ```
+    pub fn of(values: &[f64]) -> Result<Self> {
+        let n = values.len();
+        if n == 0 {
+            return Err(Error::InvalidArgument("an interval over seeds needs at least one seed".into()));
+        }
+        let mean = values.iter().sum::<f64>() / n as f64;
+        if n == 1 {
+            return Ok(Self { mean, n, half_width: None });
+        }
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
+            .map_err(|e| Error::InvalidArgument(format!("Student's t with {} degrees of freedom: {e}", n - 1)))?
+            .inverse_cdf(0.975);
+        Ok(Self { mean, n, half_width: Some(t * var.sqrt() / (n as f64).sqrt()) })
+    }
+
+    /// `mean ± half width` with `decimals` decimals (the mean alone for one seed).
+    pub(crate) fn text(&self, decimals: usize) -> String {
+        match self.half_width {
+            Some(h) => format!("{:.*} ± {:.*}", decimals, self.mean, decimals, h),
+            None => format!("{:.*}", decimals, self.mean),
+        }
+    }
+
+    /// The interval's ends, as CSV cells (empty for one seed).
+    pub(crate) fn ends(&self) -> [String; 2] {
+        match self.half_width {
+            Some(h) => [format!("{}", self.mean - h), format!("{}", self.mean + h)],
+            None => [String::new(), String::new()],
+        }
+    }
 }
 
 #[cfg(test)]

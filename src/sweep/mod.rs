@@ -70,7 +70,9 @@ mod comparison;
 mod exec;
 mod slurm;
 
-pub use analyze::{Analysis, SeedInterval, SettingSummary, analyze};
+/// The t-interval of a mean over seeds, also at its home [`crate::report::SeedInterval`].
+pub use crate::report::SeedInterval;
+pub use analyze::{Analysis, SettingSummary, analyze};
 pub use comparison::run_comparison;
 pub use exec::{Backend, RunOutcome, SweepOutcome, TaskOutcome, execute, run_task, thread_budget};
 pub use slurm::{SlurmConfig, slurm_script};

@@ -33,7 +33,7 @@
 use clap::Parser;
 use std::path::{Path, PathBuf};
 use tailsafe::agent::Policy;
-use tailsafe::compare::{self, CompareArgs, HoverFrontier};
+use tailsafe::compare::{self, CompareArgs, HoverFrontier, HoverPolicy};
 use tailsafe::envs::drone::HoverController;
 use tailsafe::envs::{Drone, Rng};
 use tailsafe::eval::{self, EvalConfig, EvalReport};
@@ -56,15 +56,6 @@ struct Args {
 
 /// The learner's configuration file when `--config` is not given (as in `mean_vs_cvar`).
 const CONFIG: &str = "configs/mean_vs_cvar.toml";
-
-/// The hover controller as a policy.
-struct Hover(HoverController);
-
-impl Policy for Hover {
-    fn act(&mut self, obs: &[f32], _deterministic: bool, _rng: &mut Rng) -> tailsafe::Result<Vec<f32>> {
-        Ok(self.0.act(obs)?)
-    }
-}
 
 /// A policy that records, at every step, the action (the setpoint's one component) and the
 /// drone's altitude (the observation's z/2, times 2).
@@ -115,8 +106,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let mut line = format!("set {k} (episodes from seed {}):", set.final_eval_seed);
             for pair in frontier.points.windows(2) {
                 let altitude = (pair[0].altitude + pair[1].altitude) / 2.0;
-                let report =
-                    eval::evaluate(&mut env, &mut Hover(HoverController::new(&drone, altitude)), &eval_cfg(&set)?)?;
+                let report = eval::evaluate(
+                    &mut env,
+                    &mut HoverPolicy(HoverController::new(&drone, altitude)),
+                    &eval_cfg(&set)?,
+                )?;
                 let c = cvar(&report)?;
                 if let Some(f) = frontier.return_at(c) {
                     gaps.push(report.ret.mean - f);
@@ -203,7 +197,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             cov / start_sd.powi(2),
             starts.len()
         );
-        let held = eval::evaluate(&mut env, &mut Hover(HoverController::new(&drone, mean)), &final_eval)?;
+        let held = eval::evaluate(&mut env, &mut HoverPolicy(HoverController::new(&drone, mean)), &final_eval)?;
         let hc = cvar(&held)?;
         println!(
             "  the hover controller held at {mean:.3} m: CVaR_{alpha} {hc:.2}, return {:.1}; {}",

@@ -841,7 +841,7 @@ fn altitude_text(altitude: f64) -> String {
 /// The [`HoverController`] as a [`Policy`], so that [`eval::evaluate`] runs it on the same
 /// episodes as the learners (its actions are deterministic: `deterministic` and the generator
 /// are unused).
-struct HoverPolicy(HoverController);
+pub struct HoverPolicy(pub HoverController);
 
 impl Policy for HoverPolicy {
     fn act(&mut self, obs: &[f32], _deterministic: bool, _rng: &mut Rng) -> Result<Vec<f32>> {

@@ -244,7 +244,7 @@ fn the_explore_hover_config_is_the_select_one_with_its_two_changes() {
         assert_eq!((select.sac.gamma, with.sac.gamma), (0.99, 0.995));
         with.sac.gamma = select.sac.gamma;
         assert_eq!(select.sac.entropy, Entropy::default());
-        assert_eq!(with.sac.entropy, Entropy::Auto { initial: 1.0, target: Some(0.0), lr: 3e-4 });
+        assert_eq!(with.sac.entropy, Entropy::Auto { initial: 1.0, target: Some(0.5), lr: 3e-4 });
         with.sac.entropy = select.sac.entropy;
         assert_eq!(with, select, "{env}: every other value as in the select config");
     }

@@ -21,6 +21,7 @@
 use clap::Parser;
 use std::path::Path;
 use std::time::Instant;
+use tailsafe::algos::cvar_sac::EstimateSource;
 use tailsafe::compare::{self, CompareArgs};
 use tailsafe::eval::{EvalReport, evaluate};
 use tailsafe::risk::TailStats;
@@ -89,6 +90,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             };
             below = level;
             let validation_cfg = select.validation_eval(&train.eval);
+            if spec
+                .config
+                .sac
+                .episode_constraint
+                .as_ref()
+                .is_some_and(|e| e.estimate_from == EstimateSource::Validation)
+            {
+                return Err(
+                    "episode_constraint.estimate_from = \"validation\": the multiplier follows the trainer's own \
+                            validations, which this example replaces with its own; run mean_vs_cvar instead"
+                        .into(),
+                );
+            }
             spec.config.train.select = None;
             let mut env = spec.make_env()?;
             let mut trainer = spec.trainer(None)?;

@@ -148,6 +148,21 @@ pub trait Learner: Policy {
         Ok(())
     }
 
+    /// The trainer validated the current policy for its policy selection ([`crate::select`]):
+    /// `costs` are the episode costs of the validation episodes (called at every scheduled
+    /// candidate, after the choice, not at an unscheduled last one). Learners whose multiplier
+    /// follows validations keep them here; the default ignores them.
+    fn validated(&mut self, costs: &[f64]) -> Result<()> {
+        let _ = costs;
+        Ok(())
+    }
+
+    /// Whether this learner needs [`Learner::validated`] (its multiplier follows validations):
+    /// a trainer without `select` then refuses it.
+    fn needs_validation(&self) -> bool {
+        false
+    }
+
     /// Whether every parameter is finite.
     fn is_finite(&self) -> bool;
 

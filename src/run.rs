@@ -25,7 +25,7 @@
 //! | `saute_trpo` | TRPO on the Sauté-augmented environment | remaining budget in the state | Sootla et al. 2022, ICML |
 
 use crate::algos::cpo::{Cpo, CpoConfig};
-use crate::algos::cvar_sac::{ActorSignal, EpisodeCvarConfig};
+use crate::algos::cvar_sac::{ActorSignal, EpisodeCvarConfig, EstimateSource};
 use crate::algos::on_policy::{Objective, OnPolicy, OnPolicyConfig, PolicyStep};
 use crate::algos::sac::{Sac, SacConfig};
 use crate::algos::safety_layer::{ConstraintModel, SafetyLayer};
@@ -470,6 +470,14 @@ impl RunSpec {
                     SafetyCriticKind::Quantile(q) => SafetyCriticKind::Quantile(q),
                     SafetyCriticKind::Gaussian => SafetyCriticKind::Quantile(Default::default()),
                 };
+                if episode.estimate_from != EstimateSource::Window {
+                    return Err(Error::InvalidConfig(format!(
+                        "episode_constraint.estimate_from = {:?}: {} drives λ from the window of probe episodes only \
+                         (validation-driven multipliers are CVaR-SAC's)",
+                        episode.estimate_from,
+                        self.algorithm.label()
+                    )));
+                }
                 let episode_multiplier = EpisodeMultiplier {
                     window: episode.window,
                     probe_every: episode.probe_every,

@@ -762,19 +762,27 @@ fn widest_hidden(config: &serde_json::Value) -> u128 {
     }
 }
 
-/// The checks of a trainer's inputs: a valid `cfg` (with `select`, its α and d known), the same environment for training and
+/// The checks of a trainer's inputs: a valid `cfg` (with `select`, its α and d known; without
+/// it, a learner that needs no validations), the same environment for training and
 /// evaluation, spaces of the learner's widths, a run folder if checkpoints are asked for, an
 /// on-policy epoch that covers an episode, and (off-policy) the memory of the replay buffer, a
-/// batch and an update's activations ([`crate::memory`]; `learner_config` gives the widths).
-fn check_setup(
+/// batch and an update's activations ([`crate::memory`]; the learner's configuration gives the
+/// widths).
+fn check_setup<L: Learner + ?Sized>(
     cfg: &TrainConfig,
     env: &VecEnv,
     eval_env: &dyn SafeEnv,
-    (obs_dim, act_dim): (usize, usize),
-    regime: &Regime,
+    learner: &L,
     run_dir: Option<&Path>,
-    learner_config: &serde_json::Value,
 ) -> Result<()> {
+    let ((obs_dim, act_dim), regime, learner_config) = (learner.dims(), &learner.regime(), &learner.config_json()?);
+    if learner.needs_validation() && cfg.select.is_none() {
+        return Err(Error::InvalidConfig(
+            "the learner's multiplier follows validations (episode_constraint.estimate_from = \"validation\"), \
+             but the run has no [train.select] to validate on"
+                .into(),
+        ));
+    }
     cfg.validate()?;
     cfg.selection_level()?;
     if env.name() != eval_env.name() {
@@ -888,7 +896,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
         cfg.validate()?;
         let env = VecEnv::with_setup(envs, cfg.env_threads(), crate::nn::flush_denormals)?;
         let regime = learner.regime();
-        check_setup(&cfg, &env, eval_env.as_ref(), learner.dims(), &regime, run_dir, &learner.config_json()?)?;
+        check_setup(&cfg, &env, eval_env.as_ref(), learner.as_ref(), run_dir)?;
         let store = Store::new(&regime, learner.dims())?;
         let lock = match run_dir {
             Some(dir) => {
@@ -1015,7 +1023,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
             None => Episode::default(),
         };
         let env = VecEnv::with_setup(envs, train.env_threads(), crate::nn::flush_denormals)?;
-        check_setup(&train, &env, eval_env.as_ref(), learner.dims(), &regime, Some(run_dir), &learner.config_json()?)?;
+        check_setup(&train, &env, eval_env.as_ref(), learner.as_ref(), Some(run_dir))?;
         learner.restore(learner_state, &tensors)?;
         let selected = match (loop_state.selection.chosen, selected) {
             (Some(_), Some(state)) => Some(Snapshot::from_checkpoint(state, &tensors)),
@@ -1125,8 +1133,9 @@ impl<L: Learner + ?Sized> Trainer<L> {
     }
 
     /// Validate the current policy as a candidate ([`crate::select`]) and keep its state if it
-    /// is now the chosen one; writes `selection.json` with a run folder.
-    fn consider_candidate(&mut self, level: f64, alpha: RiskLevel) -> Result<()> {
+    /// is now the chosen one; writes `selection.json` with a run folder. A `scheduled`
+    /// candidate's validation costs go to the learner ([`Learner::validated`]).
+    fn consider_candidate(&mut self, level: f64, alpha: RiskLevel, scheduled: bool) -> Result<()> {
         let Some(select) = &self.cfg.select else {
             return Ok(());
         };
@@ -1137,6 +1146,11 @@ impl<L: Learner + ?Sized> Trainer<L> {
         let candidate = Candidate::of(self.state.step, &report, alpha, level)?;
         if self.state.selection.consider(candidate) {
             self.selected = Some(Snapshot::of(self.learner.as_ref())?);
+        }
+        // 3. Tell the learner what the validation measured (not at an unscheduled last
+        //    candidate, which a longer run would not have).
+        if scheduled {
+            self.learner.validated(&report.costs)?;
         }
         if let Some(log) = &self.log {
             let json = serde_json::json!({ "level": level, "alpha": alpha.get(), "selection": &self.state.selection });
@@ -1179,7 +1193,7 @@ impl<L: Learner + ?Sized> Trainer<L> {
                     if !scheduled {
                         self.unscheduled_selection = Some((self.state.selection.clone(), self.selected.clone()));
                     }
-                    self.consider_candidate(level, alpha)?;
+                    self.consider_candidate(level, alpha, scheduled)?;
                     if scheduled {
                         self.state.selection.next = n.saturating_add(every);
                     }

@@ -122,15 +122,29 @@ impl EpisodeWindow {
     /// ν and R̂ from the window.
     fn refresh(&mut self) -> Result<()> {
         let costs: Vec<f64> = self.costs.iter().copied().collect();
-        if costs.is_empty() {
-            (self.nu, self.estimate) = (0.0, 0.0);
-            return Ok(());
-        }
-        let tail = crate::tail(&costs, self.alpha)?;
-        self.nu = tail.var.clamp(0.0, self.target.max(0.0));
-        let excess = costs.iter().map(|c| (c - self.nu).max(0.0)).sum::<f64>() / costs.len() as f64;
-        self.estimate = self.nu + excess / self.alpha;
+        (self.nu, self.estimate) = if costs.is_empty() { (0.0, 0.0) } else { self.nu_and_estimate(&costs)? };
         Ok(())
+    }
+
+    /// R̂ = ν + mean((C_i − ν)⁺)/α of another sample of episode costs (a validation's), with ν
+    /// their empirical VaR_α capped at the target, as the window's own. Each cost must be finite
+    /// and ≥ 0, and the sample must not be empty.
+    pub fn estimate_of(&self, costs: &[f64]) -> Result<f64> {
+        if let Some(c) = costs.iter().find(|c| !(c.is_finite() && **c >= 0.0)) {
+            return Err(Error::InvalidArgument(format!("episode cost {c} must be finite and ≥ 0")));
+        }
+        if costs.is_empty() {
+            return Err(Error::InvalidArgument("no episode costs to estimate the CVaR from".into()));
+        }
+        Ok(self.nu_and_estimate(costs)?.1)
+    }
+
+    /// ν (VaR_α of `costs` capped at the target) and R̂ of a non-empty sample.
+    fn nu_and_estimate(&self, costs: &[f64]) -> Result<(f64, f64)> {
+        let tail = crate::tail(costs, self.alpha)?;
+        let nu = tail.var.clamp(0.0, self.target.max(0.0));
+        let excess = costs.iter().map(|c| (c - nu).max(0.0)).sum::<f64>() / costs.len() as f64;
+        Ok((nu, nu + excess / self.alpha))
     }
 
     /// The state, for checkpoints.
@@ -174,6 +188,29 @@ mod tests {
         assert_eq!(w.estimate(), 4.0);
         assert!(EpisodeWindow::new(0.1, 10.0, 9, 0).expect_err("short").to_string().contains("window = 9"));
         assert!(w.end_episode(f64::INFINITY).expect_err("inf").to_string().contains("inf"));
+        Ok(())
+    }
+
+    #[test]
+    fn another_sample_is_estimated_as_the_window_would_be() -> Result<()> {
+        // 18 safe episodes and two crashes of 60 at α = 0.1: VaR_0.1 = 60 and CVaR_0.1 = 60.
+        let mut costs = vec![1.0; 18];
+        costs.extend([60.0, 60.0]);
+        // Against a target of 100, ν is the VaR itself and R̂ the plug-in CVaR.
+        let w = EpisodeWindow::new(0.1, 100.0, 20, 0)?;
+        assert!((w.estimate_of(&costs)? - 60.0).abs() < 1e-12);
+        // Against 7, ν is capped at 7 and R̂ = 7 + (2·53)/20/0.1 = 60 as well: above the target
+        // the capped estimate is an upper bound of the CVaR, equal here.
+        let mut w = EpisodeWindow::new(0.1, 7.0, 20, 0)?;
+        let estimate = w.estimate_of(&costs)?;
+        assert!((estimate - 60.0).abs() < 1e-12, "{estimate}");
+        // The same costs through the window give the same R̂.
+        for c in &costs {
+            w.end_episode(*c)?;
+        }
+        assert_eq!(w.estimate(), estimate);
+        assert!(w.estimate_of(&[1.0, f64::NAN]).expect_err("NaN").to_string().contains("NaN"));
+        assert!(w.estimate_of(&[]).is_err());
         Ok(())
     }
 }

@@ -5,11 +5,12 @@
 //! continues the selection exactly; bad settings are errors that name them.
 
 use std::path::{Path, PathBuf};
+use tailsafe::algos::cvar_sac::{EpisodeCvarConfig, EstimateSource};
 use tailsafe::algos::sac::{Entropy, SacConfig};
 use tailsafe::config::RunConfig;
 use tailsafe::env::EnvId;
 use tailsafe::eval::{EvalConfig, evaluate};
-use tailsafe::risk::{RiskLevel, TailStatsConfig};
+use tailsafe::risk::{EpisodeWindow, RiskLevel, TailStatsConfig};
 use tailsafe::run::{Algorithm, RunSpec};
 use tailsafe::select::{Candidate, PolicyChoice, SelectConfig, Selection};
 use tailsafe::train::TrainConfig;
@@ -203,6 +204,71 @@ fn bad_selection_settings_are_errors_that_name_them() {
     assert!(e.contains("overlap the final evaluation"), "{e}");
 }
 
+/// `spec`'s run as CVaR-SAC whose multiplier follows the validations
+/// (`[sac.episode_constraint] estimate_from = "validation"`).
+fn validated_spec(total_steps: u64) -> RunSpec {
+    let mut s = spec(total_steps, 0.0);
+    s.algorithm = Algorithm::CvarSac;
+    s.config.sac.episode_constraint = Some(EpisodeCvarConfig {
+        window: 10,
+        probe_every: 2,
+        estimate_from: EstimateSource::Validation,
+        ..EpisodeCvarConfig::default()
+    });
+    s
+}
+
+#[test]
+fn a_multiplier_that_follows_validations_holds_the_latest_one_and_resumes_exactly() {
+    // Candidates at 500, 800 and 1100, all on schedule: after 1100 steps the learner's estimate
+    // is the R̂ of the policy's own validation at 1100 (ν capped at d = 30).
+    let dir = scratch("validated");
+    let s = validated_spec(1_100);
+    let mut trainer = s.trainer(Some(&dir)).expect("trainer");
+    trainer.run_until(1_100).expect("train");
+    let state = trainer.learner().state_json().expect("state");
+    let held = state["episode"]["validation"].as_f64().expect("a validation estimate in the state");
+    let validation = EvalConfig {
+        episodes: 4,
+        seed: 3_000_000,
+        tail: TailStatsConfig { bootstrap_resamples: 0, ..TailStatsConfig::default() },
+        ..EvalConfig::default()
+    };
+    let mut env = s.make_env().expect("env");
+    let costs = evaluate(env.as_mut(), trainer.learner_mut(), &validation).expect("evaluate").costs;
+    let want = EpisodeWindow::new(0.1, 30.0, 10, 0).and_then(|w| w.estimate_of(&costs)).expect("R̂");
+    assert_eq!(held, want, "the estimate of the validation at 1100 (costs {costs:?})");
+    drop(trainer);
+    // Stopped between candidates and resumed, the run equals the uninterrupted one.
+    let whole = scratch("validated-whole");
+    validated_spec(1_350).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
+    let split = scratch("validated-split");
+    let first = validated_spec(733);
+    first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");
+    first.resume(&split, Some(1_350)).and_then(|mut t| t.run()).expect("second part");
+    for file in ["selection.json", "eval.json"] {
+        let read = |d: &Path| std::fs::read(d.join(file)).expect("file");
+        assert!(read(&split) == read(&whole), "{file}");
+    }
+    let rows = crate::resume::rows;
+    assert_eq!(rows(&split), rows(&whole), "progress rows");
+    let header = &rows(&whole)[0];
+    assert!(header.iter().any(|k| k == "train/multiplier_cvar"), "{header:?}");
+    // Without [train.select] there is nothing to follow: refused, naming the setting; and the
+    // quantile critic's episode multiplier does not support it.
+    let mut s = validated_spec(600);
+    s.config.train.select = None;
+    let e = s.trainer(None).expect_err("no select").to_string();
+    assert!(e.contains("estimate_from") && e.contains("[train.select]"), "{e}");
+    let mut s = validated_spec(600);
+    s.algorithm = Algorithm::CvarSacQuantile;
+    let e = s.trainer(None).expect_err("quantile").to_string();
+    assert!(e.contains("estimate_from"), "{e}");
+    for d in [dir, whole, split] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
+
 /// Two files of `configs/`, each loaded for the drone and for the SafePendulum (whose
 /// `[env.safe_pendulum]` overrides apply): `(env, base, variant)` per environment.
 fn config_pairs(base: &str, variant: &str) -> Vec<(EnvId, RunConfig, RunConfig)> {
@@ -232,6 +298,20 @@ fn the_select_hover_config_is_the_pid_one_with_its_two_changes() {
         };
         assert_eq!(select, want);
         assert_eq!(with, pid, "{env}: every other value as in the PID config");
+    }
+}
+
+#[test]
+fn the_validated_hover_config_is_the_explore_one_with_its_one_change() {
+    // configs/drone_hover_setpoint_validated.toml repeats the explore file's values with λ
+    // following the validations; it must not drift from them otherwise.
+    for (env, explore, mut with) in
+        config_pairs("drone_hover_setpoint_explore.toml", "drone_hover_setpoint_validated.toml")
+    {
+        let episode = with.sac.episode_constraint.as_mut().expect("an episode constraint");
+        assert_eq!(episode.estimate_from, EstimateSource::Validation);
+        episode.estimate_from = EstimateSource::Window;
+        assert_eq!(with, explore, "{env}: every other value as in the explore config");
     }
 }
 

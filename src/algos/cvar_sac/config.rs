@@ -19,6 +19,20 @@ pub enum ActorSignal {
     Cost,
 }
 
+/// What the multiplier's CVaR estimate R̂ is computed from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimateSource {
+    /// The window of recent training episodes (the probes, with `probe_every`).
+    #[default]
+    Window,
+    /// The latest validation of the trainer's policy selection (`[train.select]`,
+    /// [`crate::select`]): its `episodes` deterministic episodes of a policy at most its `every`
+    /// steps old, where the window holds `window` probes of the last `window · probe_every`
+    /// episodes. Until the first validation, the window. A trainer without `select` refuses it.
+    Validation,
+}
+
 /// CVaR-SAC's constraint CVaR_α(episode cost) ≤ d − margin. See [`super`] for the method.
 ///
 /// `Default`: α = 0.1, an undiscounted cost critic, a window of 100 episodes for ν and the
@@ -49,6 +63,8 @@ pub struct EpisodeCvarConfig {
     pub lr: Option<f64>,
     /// The multiplier λ, stepped once per finished training episode.
     pub lagrange: LagrangeConfig,
+    /// What λ's CVaR estimate R̂ comes from (ν always comes from the window).
+    pub estimate_from: EstimateSource,
     /// What the actor's cost term follows.
     pub actor_signal: ActorSignal,
     /// Every this many training episodes, one is a *probe*: the policy acts deterministically
@@ -82,6 +98,7 @@ impl Default for EpisodeCvarConfig {
             hidden: None,
             lr: None,
             lagrange: LagrangeConfig::default(),
+            estimate_from: EstimateSource::Window,
             actor_signal: ActorSignal::Shaped,
             probe_every: 0,
             twin_cost_critic: false,

@@ -1,7 +1,7 @@
 //! The episode-level CVaR constraint as a component of SAC's update: its cost critic's targets,
 //! its actor term, and ν and λ from finished episodes. See [`super`] for the derivation.
 
-use super::{ActorSignal, EpisodeCvarConfig};
+use super::{ActorSignal, EpisodeCvarConfig, EstimateSource};
 use crate::agent::Metrics;
 use crate::buffer::Batch;
 use crate::lagrange::{Lagrange, LagrangeState};
@@ -24,6 +24,10 @@ pub struct EpisodeCvar {
     alpha: f64,
     /// The recent episode costs, ν and the CVaR estimate R̂ (against d − m).
     window: EpisodeWindow,
+    /// What λ's estimate comes from, and the latest validation's R̂ (with
+    /// [`EstimateSource::Validation`], once there is one).
+    estimate_from: EstimateSource,
+    validation: Option<f64>,
     scale: f32,
     gamma: f32,
     signal: ActorSignal,
@@ -55,6 +59,9 @@ pub struct EpisodeCvarState {
     /// Training episodes ended so far (which ones are probes follows from it).
     #[serde(default)]
     pub episodes: u64,
+    /// The latest validation's R̂ ([`EstimateSource::Validation`]).
+    #[serde(default)]
+    pub validation: Option<f64>,
 }
 
 impl EpisodeCvar {
@@ -90,6 +97,8 @@ impl EpisodeCvar {
             lagrange: Lagrange::new(cfg.lagrange)?,
             alpha: cfg.alpha.get(),
             window: EpisodeWindow::new(cfg.alpha.get(), d - cfg.margin, cfg.window, cfg.probe_every)?,
+            estimate_from: cfg.estimate_from,
+            validation: None,
             scale: cfg.observation_scale() as f32,
             gamma: cfg.cost_gamma as f32,
             signal: cfg.actor_signal,
@@ -111,10 +120,34 @@ impl EpisodeCvar {
         self.window.nu()
     }
 
-    /// R̂ = ν + mean((C_i − ν)⁺)/α over the recent episodes (what λ is driven by): their plug-in
-    /// CVaR_α when their VaR_α is at most d − m, an upper bound of it otherwise.
+    /// R̂ = ν + mean((C_i − ν)⁺)/α over the recent episodes: their plug-in CVaR_α when their
+    /// VaR_α is at most d − m, an upper bound of it otherwise.
     pub fn estimate(&self) -> f64 {
         self.window.estimate()
+    }
+
+    /// The R̂ that λ is driven by: the window's ([`EpisodeCvar::estimate`]), or with
+    /// [`EstimateSource::Validation`] the latest validation's once there is one.
+    pub fn multiplier_estimate(&self) -> f64 {
+        match (self.estimate_from, self.validation) {
+            (EstimateSource::Validation, Some(v)) => v,
+            _ => self.window.estimate(),
+        }
+    }
+
+    /// Whether λ follows the trainer's validations ([`EstimateSource::Validation`]).
+    pub fn needs_validation(&self) -> bool {
+        self.estimate_from == EstimateSource::Validation
+    }
+
+    /// The trainer validated the current policy on episodes with these costs: with
+    /// [`EstimateSource::Validation`] their R̂ (ν capped at d − m, as the window's) becomes the
+    /// estimate λ steps on from the next probe on; otherwise they are ignored.
+    pub(crate) fn validated(&mut self, costs: &[f64]) -> Result<()> {
+        if self.needs_validation() {
+            self.validation = Some(self.window.estimate_of(costs)?);
+        }
+        Ok(())
     }
 
     /// The shaped step cost s = (C + c − ν)⁺ − (C − ν)⁺ for accumulated cost C and step cost c.
@@ -257,14 +290,16 @@ impl EpisodeCvar {
         metrics.push("train/lambda", self.lagrange.value());
         metrics.push("train/nu", self.window.nu());
         metrics.push("train/episode_cvar", self.window.estimate());
+        metrics.push("train/multiplier_cvar", self.multiplier_estimate());
         metrics.push("train/cost_target", self.window.target());
     }
 
     /// A training episode ended with cost `cost`: a probe enters the window, ν becomes its
-    /// empirical VaR_α (capped at d − m), and λ steps on λ·((d − m) − R̂).
+    /// empirical VaR_α (capped at d − m), and λ steps on λ·((d − m) − R̂) with R̂
+    /// [`EpisodeCvar::multiplier_estimate`].
     pub(crate) fn end_episode(&mut self, cost: f64) -> Result<()> {
         if self.window.end_episode(cost)? {
-            self.lagrange.update(self.window.estimate(), self.window.target())?;
+            self.lagrange.update(self.multiplier_estimate(), self.window.target())?;
         }
         Ok(())
     }
@@ -283,13 +318,20 @@ impl EpisodeCvar {
     /// The state, for checkpoints.
     pub fn state(&self) -> EpisodeCvarState {
         let EpisodeWindowState { costs, episodes } = self.window.state();
-        EpisodeCvarState { lagrange: self.lagrange.state(), costs, episodes }
+        EpisodeCvarState { lagrange: self.lagrange.state(), costs, episodes, validation: self.validation }
     }
 
     /// Restore [`EpisodeCvar::state`].
     pub(crate) fn set_state(&mut self, state: EpisodeCvarState) -> Result<()> {
+        if let Some(v) = state.validation
+            && !(v.is_finite() && v >= 0.0)
+        {
+            return Err(Error::Checkpoint(format!("the validation's CVaR estimate {v} is not finite and ≥ 0")));
+        }
         self.window.set_state(EpisodeWindowState { costs: state.costs, episodes: state.episodes })?;
-        self.lagrange.set_state(state.lagrange)
+        self.lagrange.set_state(state.lagrange)?;
+        self.validation = state.validation;
+        Ok(())
     }
 }
 
@@ -340,6 +382,53 @@ mod tests {
         let bad = EpisodeCvarState { costs: vec![f64::NAN], ..state };
         assert!(d.set_state(bad).expect_err("NaN").to_string().contains("NaN"));
         assert!(c.end_episode(-1.0).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn with_validation_as_the_source_lambda_follows_the_latest_validation() -> Result<()> {
+        let validating = EpisodeCvarConfig {
+            window: 10,
+            estimate_from: EstimateSource::Validation,
+            ..EpisodeCvarConfig::new(0.1, 10.0)?
+        };
+        let windowed = EpisodeCvarConfig { estimate_from: EstimateSource::Window, ..validating.clone() };
+        let build =
+            |cfg: &EpisodeCvarConfig| EpisodeCvar::new(cfg, 5, 1, &[8], 1e-3, &mut crate::envs::Rng::seed_from(0));
+        let (mut c, mut w) = (build(&validating)?, build(&windowed)?);
+        assert!(c.needs_validation() && !w.needs_validation());
+        // Until the first validation both follow the window.
+        for cost in [0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 1.0, 0.0, 0.0, 3.0] {
+            c.end_episode(cost)?;
+            w.end_episode(cost)?;
+        }
+        assert_eq!((c.multiplier_estimate(), c.lambda()), (w.multiplier_estimate(), w.lambda()));
+        assert_eq!(c.multiplier_estimate(), 3.0);
+        // A validation of 18 safe episodes and two crashes of 60: ν = VaR_0.1 = 60 is capped at
+        // d = 10, and R̂ = 10 + (2 · 50)/20/0.1 = 60, while the window still reads 3.
+        let mut validation = vec![0.5; 18];
+        validation.extend([60.0, 60.0]);
+        c.validated(&validation)?;
+        w.validated(&validation)?;
+        assert!((c.multiplier_estimate() - 60.0).abs() < 1e-12, "{}", c.multiplier_estimate());
+        assert_eq!((c.estimate(), w.multiplier_estimate()), (3.0, 3.0), "the window itself is unchanged");
+        // λ now rises on the validation's estimate although every new episode is safe; the
+        // window-driven one keeps falling.
+        let (c0, w0) = (c.lambda(), w.lambda());
+        for _ in 0..5 {
+            c.end_episode(0.0)?;
+            w.end_episode(0.0)?;
+        }
+        assert!(c.lambda() > c0 && w.lambda() <= w0, "λ {c0} → {}, window-driven {w0} → {}", c.lambda(), w.lambda());
+        // The validation's estimate is part of the state, and a bad one is refused.
+        let state = c.state();
+        assert_eq!(state.validation, Some(c.multiplier_estimate()));
+        let mut d = build(&validating)?;
+        d.set_state(state.clone())?;
+        assert_eq!((d.multiplier_estimate(), d.lambda()), (c.multiplier_estimate(), c.lambda()));
+        let bad = EpisodeCvarState { validation: Some(f64::NAN), ..state };
+        assert!(d.set_state(bad).expect_err("NaN").to_string().contains("validation"));
+        assert!(c.validated(&[1.0, -2.0]).expect_err("negative").to_string().contains("-2"));
         Ok(())
     }
 

@@ -63,6 +63,17 @@
 //! The actor minimises α_H log π(ã|s) − min Q(s, ã) + (λ/α)·Q_s(s, ã): the Lagrangian's
 //! gradient in the policy, since ν is a constant there. With λ = 0 it is plain SAC.
 //!
+//! ## What λ's estimate comes from
+//! By default R̂ is computed over the window of recent training episodes, or of deterministic
+//! *probe* episodes (`probe_every`), which measure the deployed policy. At a crash rate near 1%
+//! a window of 50 probes holds no crash most of the time, and it spans the last
+//! `window · probe_every` episodes: λ can sit at 0 while the policy crashes too often. With
+//! [`EstimateSource::Validation`] (`estimate_from = "validation"`) and the trainer's policy
+//! selection ([`crate::select`]), R̂ is instead that of the latest validation, `episodes`
+//! deterministic episodes (1 000 in the drone files) of a policy at most `every` steps old, with
+//! ν capped at d − m as the window's; λ still steps at every probe, on that R̂, until the next
+//! validation replaces it. Before the first validation the window drives it.
+//!
 //! There is no separate learner: [`crate::algos::sac::Sac`] with an
 //! [`EpisodeCvarConfig`] (its `episode_constraint`) on an [`crate::envs::EpisodeCost`]-wrapped
 //! environment is CVaR-SAC; `tailsafe train --algo cvar_sac` builds both.
@@ -72,5 +83,5 @@ mod constraint;
 
 /// The window of episode costs, shared with CVaR-PPO; it lives in [`crate::risk`].
 pub use crate::risk::{EpisodeWindow, EpisodeWindowState};
-pub use config::{ActorSignal, EpisodeCvarConfig};
+pub use config::{ActorSignal, EpisodeCvarConfig, EstimateSource};
 pub use constraint::{EpisodeCvar, EpisodeCvarState};

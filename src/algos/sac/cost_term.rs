@@ -136,6 +136,22 @@ impl CostTerm {
         }
     }
 
+    /// The trainer validated the current policy on episodes with these costs.
+    pub(crate) fn validated(&mut self, costs: &[f64]) -> Result<()> {
+        match self {
+            CostTerm::Critic(_) => Ok(()),
+            CostTerm::Episode(e) => e.validated(costs),
+        }
+    }
+
+    /// Whether the multiplier follows the trainer's validations.
+    pub(crate) fn needs_validation(&self) -> bool {
+        match self {
+            CostTerm::Critic(_) => false,
+            CostTerm::Episode(e) => e.needs_validation(),
+        }
+    }
+
     /// Whether the policy acts deterministically in the current training episode (a probe of
     /// an episode-driven multiplier).
     pub(crate) fn deterministic_now(&self) -> bool {

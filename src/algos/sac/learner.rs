@@ -555,6 +555,17 @@ impl Learner for Sac {
         }
     }
 
+    fn validated(&mut self, costs: &[f64]) -> Result<()> {
+        match &mut self.constraint {
+            Some(c) => c.validated(costs),
+            None => Ok(()),
+        }
+    }
+
+    fn needs_validation(&self) -> bool {
+        self.constraint.as_ref().is_some_and(CostTerm::needs_validation)
+    }
+
     fn is_finite(&self) -> bool {
         Sac::is_finite(self)
     }

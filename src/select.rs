@@ -118,9 +118,7 @@ impl SelectConfig {
         }
         Ok((d - self.margin, alpha))
     }
-}
 
-impl SelectConfig {
     /// The validation evaluation of a run evaluated by `eval`: this section's episodes and
     /// seeds, `eval`'s mode and tail statistics without bootstrap (only the point CVaR is used).
     pub fn validation_eval(&self, eval: &crate::eval::EvalConfig) -> crate::eval::EvalConfig {

@@ -128,6 +128,21 @@ fn the_run_keeps_the_candidate_the_rule_names_and_it_flies_as_validated() {
     }
 }
 
+/// `first` run to its end in a folder `name`, then resumed to 1 350 steps, equals the
+/// uninterrupted run in `whole`: candidates, chosen policy, rows and final evaluation.
+fn assert_resumes_as(whole: &Path, first: &RunSpec, name: &str) {
+    let split = scratch(name);
+    first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");
+    first.resume(&split, Some(1_350)).and_then(|mut t| t.run()).expect("second part");
+    for file in ["selection.json", "eval.json"] {
+        let read = |d: &Path| std::fs::read(d.join(file)).expect("file");
+        assert!(read(&split) == read(whole), "{file} of {name}");
+    }
+    let rows = crate::resume::rows;
+    assert_eq!(rows(&split), rows(whole), "progress rows of {name}");
+    let _ = std::fs::remove_dir_all(&split);
+}
+
 #[test]
 fn resuming_continues_the_selection_exactly() {
     // Rows every 400 steps, candidates at 500, 800, 1100 (the row at 400 has no chosen step).
@@ -138,17 +153,7 @@ fn resuming_continues_the_selection_exactly() {
     let whole = scratch("whole");
     spec(1_350, 0.0).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
     for stop in [733, 1_100, 1_200] {
-        let split = scratch(&format!("split-{stop}"));
-        let first = spec(stop, 0.0);
-        first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");
-        first.resume(&split, Some(1_350)).and_then(|mut t| t.run()).expect("second part");
-        for file in ["selection.json", "eval.json"] {
-            let read = |d: &Path| std::fs::read(d.join(file)).expect("file");
-            assert!(read(&split) == read(&whole), "{file} after stopping at {stop}");
-        }
-        let rows = crate::resume::rows;
-        assert_eq!(rows(&split), rows(&whole), "progress rows after stopping at {stop}");
-        let _ = std::fs::remove_dir_all(&split);
+        assert_resumes_as(&whole, &spec(stop, 0.0), &format!("split-{stop}"));
     }
     let _ = std::fs::remove_dir_all(&whole);
 }
@@ -238,21 +243,16 @@ fn a_multiplier_that_follows_validations_holds_the_latest_one_and_resumes_exactl
     let costs = evaluate(env.as_mut(), trainer.learner_mut(), &validation).expect("evaluate").costs;
     let want = EpisodeWindow::new(0.1, 30.0, 10, 0).and_then(|w| w.estimate_of(&costs)).expect("R̂");
     assert_eq!(held, want, "the estimate of the validation at 1100 (costs {costs:?})");
+    // The probe window reads otherwise here, so what λ follows decides the run below.
+    let probes: Vec<f64> = serde_json::from_value(state["episode"]["costs"].clone()).expect("the window's costs");
+    let window = EpisodeWindow::new(0.1, 30.0, 10, 0).and_then(|w| w.estimate_of(&probes)).expect("R̂");
+    assert!((window - held).abs() > 1.0, "window {window} against validation {held}");
     drop(trainer);
     // Stopped between candidates and resumed, the run equals the uninterrupted one.
     let whole = scratch("validated-whole");
     validated_spec(1_350).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
-    let split = scratch("validated-split");
-    let first = validated_spec(733);
-    first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");
-    first.resume(&split, Some(1_350)).and_then(|mut t| t.run()).expect("second part");
-    for file in ["selection.json", "eval.json"] {
-        let read = |d: &Path| std::fs::read(d.join(file)).expect("file");
-        assert!(read(&split) == read(&whole), "{file}");
-    }
-    let rows = crate::resume::rows;
-    assert_eq!(rows(&split), rows(&whole), "progress rows");
-    let header = &rows(&whole)[0];
+    assert_resumes_as(&whole, &validated_spec(733), "validated-split");
+    let header = &crate::resume::rows(&whole)[0];
     assert!(header.iter().any(|k| k == "train/multiplier_cvar"), "{header:?}");
     // Without [train.select] there is nothing to follow: refused, naming the setting; and the
     // quantile critic's episode multiplier does not support it.
@@ -264,7 +264,7 @@ fn a_multiplier_that_follows_validations_holds_the_latest_one_and_resumes_exactl
     s.algorithm = Algorithm::CvarSacQuantile;
     let e = s.trainer(None).expect_err("quantile").to_string();
     assert!(e.contains("estimate_from"), "{e}");
-    for d in [dir, whole, split] {
+    for d in [dir, whole] {
         let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -470,11 +470,10 @@ impl RunSpec {
                     SafetyCriticKind::Quantile(q) => SafetyCriticKind::Quantile(q),
                     SafetyCriticKind::Gaussian => SafetyCriticKind::Quantile(Default::default()),
                 };
-                if episode.estimate_from != EstimateSource::Window {
+                if episode.estimate_from == EstimateSource::Validation {
                     return Err(Error::InvalidConfig(format!(
-                        "episode_constraint.estimate_from = {:?}: {} drives λ from the window of probe episodes only \
-                         (validation-driven multipliers are CVaR-SAC's)",
-                        episode.estimate_from,
+                        "episode_constraint.estimate_from = \"validation\": {} drives λ from the window of probe \
+                         episodes only (validation-driven multipliers are CVaR-SAC's)",
                         self.algorithm.label()
                     )));
                 }

@@ -263,7 +263,7 @@ fn a_multiplier_that_follows_validations_holds_the_latest_one_and_resumes_exactl
     let mut s = validated_spec(600);
     s.algorithm = Algorithm::CvarSacQuantile;
     let e = s.trainer(None).expect_err("quantile").to_string();
-    assert!(e.contains("estimate_from"), "{e}");
+    assert!(e.contains("estimate_from = \"validation\"") && e.contains("CVaR-SAC-quantile"), "{e}");
     for d in [dir, whole] {
         let _ = std::fs::remove_dir_all(&d);
     }

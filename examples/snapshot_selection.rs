@@ -51,6 +51,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if cfg.config.train.select.is_none() {
         return Err("the configuration has no [train.select] section: nothing to select".into());
     }
+    if cfg.config.sac.episode_constraint.as_ref().is_some_and(|e| e.estimate_from == EstimateSource::Validation) {
+        return Err("episode_constraint.estimate_from = \"validation\": the multiplier follows the trainer's own \
+                    validations, which this example replaces with its own; run mean_vs_cvar instead"
+            .into());
+    }
     let alpha = cfg.risk_level.get();
     let limit = cfg.cost_limit()?;
     let test_cfg = cfg.final_eval()?;
@@ -90,19 +95,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             };
             below = level;
             let validation_cfg = select.validation_eval(&train.eval);
-            if spec
-                .config
-                .sac
-                .episode_constraint
-                .as_ref()
-                .is_some_and(|e| e.estimate_from == EstimateSource::Validation)
-            {
-                return Err(
-                    "episode_constraint.estimate_from = \"validation\": the multiplier follows the trainer's own \
-                            validations, which this example replaces with its own; run mean_vs_cvar instead"
-                        .into(),
-                );
-            }
             spec.config.train.select = None;
             let mut env = spec.make_env()?;
             let mut trainer = spec.trainer(None)?;

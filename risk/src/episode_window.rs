@@ -128,13 +128,10 @@ impl EpisodeWindow {
 
     /// R̂ = ν + mean((C_i − ν)⁺)/α of another sample of episode costs (a validation's), with ν
     /// their empirical VaR_α capped at the target, as the window's own. Each cost must be finite
-    /// and ≥ 0, and the sample must not be empty.
+    /// and ≥ 0, and the sample must not be empty ([`crate::tail`] refuses that).
     pub fn estimate_of(&self, costs: &[f64]) -> Result<f64> {
         if let Some(c) = costs.iter().find(|c| !(c.is_finite() && **c >= 0.0)) {
             return Err(Error::InvalidArgument(format!("episode cost {c} must be finite and ≥ 0")));
-        }
-        if costs.is_empty() {
-            return Err(Error::InvalidArgument("no episode costs to estimate the CVaR from".into()));
         }
         Ok(self.nu_and_estimate(costs)?.1)
     }

@@ -64,16 +64,21 @@ fn rule(candidates: &[Candidate]) -> usize {
     }
 }
 
-/// The validation evaluation of `choice` from `dir`: (mean return, CVaR_0.1).
-fn validate(spec: &RunSpec, dir: &Path, choice: PolicyChoice) -> (f64, f64) {
-    let (mut env, mut learner) = spec.load_policy(dir, &[], choice).expect("load the policy");
-    let cfg = EvalConfig {
+/// The episodes of `select`'s validations, written out here rather than taken from
+/// `SelectConfig::validation_eval`, so that the tests check the trainer's use of them.
+fn validation_episodes() -> EvalConfig {
+    EvalConfig {
         episodes: 4,
         seed: 3_000_000,
         tail: TailStatsConfig { bootstrap_resamples: 0, ..TailStatsConfig::default() },
         ..EvalConfig::default()
-    };
-    let report = evaluate(env.as_mut(), learner.as_mut(), &cfg).expect("evaluate");
+    }
+}
+
+/// The validation evaluation of `choice` from `dir`: (mean return, CVaR_0.1).
+fn validate(spec: &RunSpec, dir: &Path, choice: PolicyChoice) -> (f64, f64) {
+    let (mut env, mut learner) = spec.load_policy(dir, &[], choice).expect("load the policy");
+    let report = evaluate(env.as_mut(), learner.as_mut(), &validation_episodes()).expect("evaluate");
     (report.ret.mean, tailsafe::risk::cvar(&report.costs, 0.1).expect("cvar"))
 }
 
@@ -233,14 +238,8 @@ fn a_multiplier_that_follows_validations_holds_the_latest_one_and_resumes_exactl
     trainer.run_until(1_100).expect("train");
     let state = trainer.learner().state_json().expect("state");
     let held = state["episode"]["validation"].as_f64().expect("a validation estimate in the state");
-    let validation = EvalConfig {
-        episodes: 4,
-        seed: 3_000_000,
-        tail: TailStatsConfig { bootstrap_resamples: 0, ..TailStatsConfig::default() },
-        ..EvalConfig::default()
-    };
     let mut env = s.make_env().expect("env");
-    let costs = evaluate(env.as_mut(), trainer.learner_mut(), &validation).expect("evaluate").costs;
+    let costs = evaluate(env.as_mut(), trainer.learner_mut(), &validation_episodes()).expect("evaluate").costs;
     let want = EpisodeWindow::new(0.1, 30.0, 10, 0).and_then(|w| w.estimate_of(&costs)).expect("R̂");
     assert_eq!(held, want, "the estimate of the validation at 1100 (costs {costs:?})");
     // The probe window reads otherwise here, so what λ follows decides the run below.

@@ -120,3 +120,63 @@ fn wcsac_with_the_mse_variance_loss_matches_candle_autograd() {
     eprintln!("{r:?}");
     assert_close(&r, k);
 }
+
+#[test]
+fn the_averaged_policy_follows_the_actor_by_its_polyak_step_and_acts_only_deterministically() {
+    // `policy_average = τ_π`: π̄ ← (1 − τ_π)·π̄ + τ_π·π after every actor step, π̄ acting
+    // deterministically; the updates themselves must not change.
+    let obs_space = BoxSpace::uniform(OBS, -5.0, 5.0);
+    let act_space = BoxSpace::uniform(ACT, -1.0, 1.0);
+    let tau_pi = 0.1f32;
+    let cfg = small(None);
+    let mut plain = Sac::new(cfg.clone(), &obs_space, &act_space, Some(100), 7).expect("sac");
+    let averaged_cfg = SacConfig { policy_average: Some(f64::from(tau_pi)), ..cfg.clone() };
+    let mut averaged = Sac::new(averaged_cfg, &obs_space, &act_space, Some(100), 7).expect("sac");
+    let mut want = plain.flat_params()[0].1.clone();
+    assert_eq!(averaged.averaged_params(), Some(want.as_slice()), "π̄ starts at the initial actor");
+    assert_eq!(plain.averaged_params(), None);
+    let buf = buffer(3);
+    let mut rng = Rng::seed_from(11);
+    let mut batch = Batch::default();
+    for _ in 0..10 {
+        buf.sample_into(cfg.batch_size, &mut rng, &mut batch).expect("sample");
+        plain.update(&batch).expect("update");
+        averaged.update(&batch).expect("update");
+        for (w, a) in want.iter_mut().zip(&plain.flat_params()[0].1) {
+            *w = (1.0 - tau_pi) * *w + tau_pi * a;
+        }
+    }
+    assert_eq!(averaged.flat_params(), plain.flat_params(), "averaging leaves every update as it was");
+    assert_eq!(averaged.averaged_params(), Some(want.as_slice()), "π̄ is the moving average of the actor");
+    assert_ne!(want, plain.flat_params()[0].1, "π̄ lags the actor");
+    let obs = [0.3f32, -0.7, 1.9];
+    let (mut r1, mut r2) = (Rng::seed_from(5), Rng::seed_from(5));
+    assert_eq!(
+        averaged.act_normalized(&obs, false, &mut r1).expect("act"),
+        plain.act_normalized(&obs, false, &mut r2).expect("act"),
+        "training's sampled actions are the online actor's"
+    );
+    let (mode, mode_plain) = (
+        averaged.act_normalized(&obs, true, &mut r1).expect("act"),
+        plain.act_normalized(&obs, true, &mut r2).expect("act"),
+    );
+    assert_ne!(mode, mode_plain, "the deterministic action is π̄'s");
+    // τ_π = 1 copies the actor: the deterministic actions agree again.
+    let mut copy =
+        Sac::new(SacConfig { policy_average: Some(1.0), ..cfg.clone() }, &obs_space, &act_space, Some(100), 7)
+            .expect("sac");
+    let mut fresh = Sac::new(cfg.clone(), &obs_space, &act_space, Some(100), 7).expect("sac");
+    for _ in 0..3 {
+        buf.sample_into(cfg.batch_size, &mut rng, &mut batch).expect("sample");
+        copy.update(&batch).expect("update");
+        fresh.update(&batch).expect("update");
+    }
+    assert_eq!(
+        copy.act_normalized(&obs, true, &mut r1).expect("act"),
+        fresh.act_normalized(&obs, true, &mut r2).expect("act")
+    );
+    for bad in [0.0, 1.5, f64::NAN] {
+        let err = SacConfig { policy_average: Some(bad), ..cfg.clone() }.validate().unwrap_err().to_string();
+        assert!(err.contains(&format!("policy_average = {bad}")), "{err}");
+    }
+}

@@ -89,14 +89,31 @@ fn kind(algorithm: Algorithm) -> &'static str {
 /// Train `algorithm` on `env` for `total` steps uninterrupted, and again stopped at each of
 /// `stops` and resumed; every resumed run must equal the uninterrupted one.
 fn resume_is_exact(algorithm: Algorithm, env: EnvId, total: u64, stops: &[u64]) {
-    let name = format!("{env}-{algorithm}");
+    resume_is_exact_with(algorithm, env, total, stops, "", |_| {});
+}
+
+/// [`resume_is_exact`] with `tweak` applied to every run's spec (`label` names the runs).
+fn resume_is_exact_with(
+    algorithm: Algorithm,
+    env: EnvId,
+    total: u64,
+    stops: &[u64],
+    label: &str,
+    tweak: fn(&mut RunSpec),
+) {
+    let spec = |total| {
+        let mut s = spec(algorithm, env, total);
+        tweak(&mut s);
+        s
+    };
+    let name = format!("{env}-{algorithm}{label}");
     let whole = scratch(&format!("{name}-whole"));
-    spec(algorithm, env, total).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
+    spec(total).trainer(Some(&whole)).and_then(|mut t| t.run()).expect("uninterrupted run");
     let (want_rows, want_tensors) = (rows(&whole), tensors(&whole, kind(algorithm)));
     let want_eval = std::fs::read(whole.join("eval.json")).expect("eval.json");
     for &stop in stops {
         let split = scratch(&format!("{name}-{stop}"));
-        let first = spec(algorithm, env, stop);
+        let first = spec(stop);
         first.trainer(Some(&split)).and_then(|mut t| t.run()).expect("first part");
         let mut rest = first.resume(&split, Some(total)).expect("resume");
         rest.run().expect("second part");
@@ -147,4 +164,13 @@ fn resume_mid_episode_is_exact_with_the_quantile_critic_and_the_episode_multipli
     // CVaR-SAC-quantile's λ (a probe episode ends at step 200, before the stop).
     resume_is_exact(Algorithm::WcsacQuantile, EnvId::SafePendulum, 500, &[317]);
     resume_is_exact(Algorithm::CvarSacQuantile, EnvId::SafePendulum, 500, &[317]);
+}
+
+#[test]
+fn resume_mid_episode_is_exact_with_an_averaged_policy() {
+    // CVaR-SAC's probe episodes and the evaluations act with the averaged policy, so a resume
+    // that lost it (the checkpoint's `actor_average.*`) would change the run after the stop.
+    resume_is_exact_with(Algorithm::CvarSac, EnvId::SafePendulum, 500, &[317], "-averaged", |s| {
+        s.config.sac.policy_average = Some(0.05);
+    });
 }

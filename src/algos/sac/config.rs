@@ -81,6 +81,14 @@ pub struct SacConfig {
     /// learner takes one of the two constraints (a configuration file may hold both sections for
     /// different algorithms: `RunSpec` keeps the one its algorithm uses).
     pub episode_constraint: Option<EpisodeCvarConfig>,
+    /// The Polyak factor τ_π of an **averaged policy**: a copy π̄ of the actor's parameters,
+    /// π̄ ← (1 − τ_π)·π̄ + τ_π·π after every actor step, which acts wherever the policy acts
+    /// deterministically (evaluations, validations, CVaR-SAC's probes, the run's policy), while
+    /// training's sampled actions stay the online actor's. An exponential moving average over
+    /// about 1/τ_π updates: Polyak & Juditsky (1992) for stochastic approximation, Nikishin et
+    /// al. (2018), "Improving Stability in Deep Reinforcement Learning with Weight Averaging",
+    /// for RL policies. `None` (the default): the online actor acts throughout.
+    pub policy_average: Option<f64>,
 }
 
 impl Default for SacConfig {
@@ -101,6 +109,7 @@ impl Default for SacConfig {
             threads: 2,
             constraint: None,
             episode_constraint: None,
+            policy_average: None,
         }
     }
 }
@@ -127,6 +136,11 @@ impl SacConfig {
         }
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad(format!("tau = {} must be in (0, 1]", self.tau));
+        }
+        if let Some(t) = self.policy_average
+            && !(t > 0.0 && t <= 1.0)
+        {
+            return bad(format!("policy_average = {t} must be in (0, 1]"));
         }
         for (name, v) in [
             ("batch_size", self.batch_size),

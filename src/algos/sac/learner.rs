@@ -32,6 +32,8 @@ pub struct Sac {
     episode_length: Option<usize>,
     /// The policy.
     pub(crate) actor: SquashedGaussianActor,
+    /// The averaged policy π̄ ([`SacConfig::policy_average`]), which acts deterministically.
+    averaged: Option<SquashedGaussianActor>,
     /// The reward critics.
     pub(crate) critic: TwinQ,
     temperature: Temperature,
@@ -126,12 +128,14 @@ impl Sac {
         }
         let temperature = Temperature::new(&config.entropy, act_dim)?;
         let engine = Engine::new(config.threads, obs_dim, act_dim)?;
+        let averaged = config.policy_average.map(|_| actor.clone());
         Ok(Self {
             config,
             obs_space: obs_space.clone(),
             act_space: act_space.clone(),
             episode_length,
             actor,
+            averaged,
             critic,
             temperature,
             constraint,
@@ -204,8 +208,9 @@ impl Sac {
         self.constraint.as_ref()
     }
 
-    /// The policy's action for one observation, in [−1, 1]: tanh(μ) if `deterministic`, else
-    /// a sample with noise from `rng`.
+    /// The policy's action for one observation, in [−1, 1]: tanh(μ) if `deterministic` (of the
+    /// averaged policy, with [`SacConfig::policy_average`]), else a sample of the online actor
+    /// with noise from `rng`.
     pub fn act_normalized(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Result<Vec<f32>> {
         if obs.len() != self.obs_dim() {
             return Err(Error::Shape(format!(
@@ -217,7 +222,16 @@ impl Sac {
         if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
             return Err(Error::InvalidArgument(format!("observation[{i}] is {}", obs[i])));
         }
-        Ok(self.engine.act(&self.actor, obs, deterministic, rng))
+        let actor = match (&self.averaged, deterministic) {
+            (Some(averaged), true) => averaged,
+            _ => &self.actor,
+        };
+        Ok(self.engine.act(actor, obs, deterministic, rng))
+    }
+
+    /// The averaged policy's parameters, with [`SacConfig::policy_average`].
+    pub fn averaged_params(&self) -> Option<&[f32]> {
+        self.averaged.as_ref().map(|a| a.net.params())
     }
 
     /// Every critic network by checkpoint name: `q1`, `q2`, then the constraint's.
@@ -263,6 +277,9 @@ impl Sac {
             out.push((format!("adam.{name}.m"), candle_core::Tensor::from_slice(&st.m, st.m.len(), &dev)?));
             out.push((format!("adam.{name}.v"), candle_core::Tensor::from_slice(&st.v, st.v.len(), &dev)?));
         }
+        if let Some(averaged) = &self.averaged {
+            out.extend(averaged.tensors("actor_average")?);
+        }
         Ok(out)
     }
 
@@ -298,6 +315,7 @@ impl Sac {
     /// Whether every parameter of every network is finite.
     pub fn is_finite(&self) -> bool {
         self.named_nets().iter().all(|(_, o, t, _)| o.is_finite() && t.is_none_or(|t| t.is_finite()))
+            && self.averaged.as_ref().is_none_or(|a| a.net.is_finite())
     }
 
     /// Rebuild a learner from a checkpoint: `state` from the sidecar, `tensors` from
@@ -331,6 +349,9 @@ impl Sac {
         };
         sac.actor.load_tensors("actor", tensors)?;
         load_adam(sac.actor.adam_mut(), "actor")?;
+        if let Some(averaged) = sac.averaged.as_mut() {
+            averaged.load_tensors("actor_average", tensors)?;
+        }
         let mut critics: Vec<(&str, &mut CriticNet)> = vec![("q1", &mut sac.critic.q1), ("q2", &mut sac.critic.q2)];
         if let Some(c) = sac.constraint.as_mut() {
             critics.extend(c.named_nets_mut());
@@ -365,7 +386,7 @@ impl Sac {
         self.check_batch(batch)?;
         let (gamma, tau) = (self.config.gamma as f32, self.config.tau as f32);
         let alpha = self.temperature.alpha();
-        let Self { actor, critic, constraint, engine, rng, temperature, .. } = self;
+        let Self { actor, averaged, critic, constraint, engine, rng, temperature, config, .. } = self;
         let mut metrics = Metrics::default();
         let mean_log_prob = engine.run(|e| -> Result<f64> {
             // 1. Sample a′ ~ π(·|s′) for the targets and ã ~ π(·|s) for the actor loss, from the
@@ -398,8 +419,12 @@ impl Sac {
             if let Some(d) = constraint.as_ref().and_then(CostTerm::action_grads) {
                 e.add_action_grads(d)?;
             }
-            // 6. Actor step; Polyak averaging of every target critic.
+            // 6. Actor step (and the averaged policy's step towards it); Polyak averaging of every
+            //    target critic.
             e.step_actor(actor, &batch.obs, alpha)?;
+            if let (Some(averaged), Some(tau_pi)) = (averaged.as_mut(), config.policy_average) {
+                crate::nn::polyak(averaged.net.params_mut(), actor.net.params(), tau_pi as f32);
+            }
             e.soft_update(target_nets(critic, constraint), tau);
             Ok(mean(e.log_prob()))
         })?;

@@ -315,6 +315,22 @@ fn the_validated_hover_config_is_the_explore_one_with_its_one_change() {
 }
 
 #[test]
+fn the_averaged_hover_config_is_the_validated_one_with_its_two_changes() {
+    // configs/drone_hover_setpoint_averaged.toml repeats the validated file's values with an
+    // averaged policy and earlier, denser validations; it must not drift from them otherwise.
+    for (env, validated, mut with) in
+        config_pairs("drone_hover_setpoint_validated.toml", "drone_hover_setpoint_averaged.toml")
+    {
+        assert_eq!((validated.sac.policy_average, with.sac.policy_average), (None, Some(0.001)));
+        with.sac.policy_average = None;
+        let (v, w) = (validated.train.select.as_ref().expect("select"), with.train.select.as_mut().expect("select"));
+        assert_eq!(((v.from, v.every), (w.from, w.every)), ((60_000, 10_000), (30_000, 5_000)));
+        (w.from, w.every) = (v.from, v.every);
+        assert_eq!(with, validated, "{env}: every other value as in the validated config");
+    }
+}
+
+#[test]
 fn the_explore_hover_config_is_the_select_one_with_its_two_changes() {
     // configs/drone_hover_setpoint_explore.toml repeats the select file's values with a longer
     // reward horizon and a wider exploration target; it must not drift from them otherwise.

@@ -385,8 +385,9 @@ impl Sac {
     pub fn update(&mut self, batch: &Batch) -> Result<Metrics> {
         self.check_batch(batch)?;
         let (gamma, tau) = (self.config.gamma as f32, self.config.tau as f32);
+        let tau_pi = self.config.policy_average.map(|t| t as f32);
         let alpha = self.temperature.alpha();
-        let Self { actor, averaged, critic, constraint, engine, rng, temperature, config, .. } = self;
+        let Self { actor, averaged, critic, constraint, engine, rng, temperature, .. } = self;
         let mut metrics = Metrics::default();
         let mean_log_prob = engine.run(|e| -> Result<f64> {
             // 1. Sample a′ ~ π(·|s′) for the targets and ã ~ π(·|s) for the actor loss, from the
@@ -422,8 +423,8 @@ impl Sac {
             // 6. Actor step (and the averaged policy's step towards it); Polyak averaging of every
             //    target critic.
             e.step_actor(actor, &batch.obs, alpha)?;
-            if let (Some(averaged), Some(tau_pi)) = (averaged.as_mut(), config.policy_average) {
-                crate::nn::polyak(averaged.net.params_mut(), actor.net.params(), tau_pi as f32);
+            if let (Some(averaged), Some(tau_pi)) = (averaged.as_mut(), tau_pi) {
+                crate::nn::polyak(averaged.net.params_mut(), actor.net.params(), tau_pi);
             }
             e.soft_update(target_nets(critic, constraint), tau);
             Ok(mean(e.log_prob()))

@@ -1,13 +1,17 @@
-//! The elementwise and small-matrix kernels of the hot path, compiled twice: for the baseline
-//! x86-64 target and for AVX2, chosen at run time (the crate is built for a generic target, so
-//! without this its own loops would use 4-wide SSE2 while the GEMMs use 8-wide AVX2).
+//! The elementwise and small-matrix kernels of the hot path, compiled three times: for the
+//! baseline x86-64 target, for AVX2 and for AVX-512, chosen at run time (the crate is built for
+//! a generic target, so without this its own loops would use 4-wide SSE2 while the GEMMs use
+//! 8- or 16-wide kernels).
 //!
-//! The kernels never rely on the compiler to reassociate floating-point sums: reductions keep
-//! eight explicit lanes, so both builds give bit-identical results. No fused multiply-add is
-//! used, for the same reason.
+//! Every kernel computes each output element by the same sequence of operations whatever the
+//! vector width: no kernel reduces across lanes (the column sums add row by row into each
+//! column), the compiler never reassociates floating-point arithmetic, and Rust never fuses a
+//! multiply and an add on its own. So the three builds give bit-identical results, and a seeded
+//! run is the same on an AVX2 and an AVX-512 CPU as far as these kernels go (the GEMM kernels
+//! are another matter: see the crate's docs on determinism).
 
-/// Run `$body` (an expression using only inlined code) in a function compiled with AVX2 when
-/// the CPU has it, and in the baseline build otherwise.
+/// Run `$body` (an expression using only inlined code) in a function compiled with AVX-512F
+/// when the CPU has it, with AVX2 when it has that, and in the baseline build otherwise.
 macro_rules! dispatch {
     ($name:ident ( $($arg:ident : $ty:ty),* ) $body:block) => {
         dispatch!($name ( $($arg : $ty),* ) -> () $body)
@@ -17,6 +21,12 @@ macro_rules! dispatch {
         fn body($($arg: $ty),*) -> $ret $body
         #[cfg(target_arch = "x86_64")]
         {
+            #[target_feature(enable = "avx512f")]
+            unsafe fn avx512($($arg: $ty),*) -> $ret { body($($arg),*) }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                return unsafe { avx512($($arg),*) };
+            }
             #[target_feature(enable = "avx2")]
             unsafe fn avx2($($arg: $ty),*) -> $ret { body($($arg),*) }
             if std::arch::is_x86_feature_detected!("avx2") {
@@ -93,10 +103,16 @@ fn bias_add(out: &mut [f32], bias: &[f32]) {
 /// turns the portable select (and its bit-mask form) into `vmaskmovps`, which stores only the
 /// zeros, and AMD's Zen cores run masked stores slowly: on the 2-vCPU EPYC of this release the
 /// select took 12 µs over a 256 × 64 batch against 3.4 µs with the full store (copy included), and
-/// 5.6% of a 64×64 SAC training run. Both forms give the same bits.
+/// 5.6% of a 64×64 SAC training run. With AVX-512F it is a compare into a mask register, a
+/// zero-masking move and a full store, 16 lanes at a time. All forms give the same bits.
 pub fn relu_mask(d: &mut [f32], h: &[f32]) {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked just above).
+            unsafe { relu_mask_avx512(d, h) };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
             unsafe { relu_mask_avx2(d, h) };
@@ -132,6 +148,30 @@ unsafe fn relu_mask_avx2(d: &mut [f32], h: &[f32]) {
             let keep = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_loadu_ps(h.as_ptr().add(i)), zero);
             let masked = _mm256_and_ps(_mm256_loadu_ps(d.as_ptr().add(i)), keep);
             _mm256_storeu_ps(d.as_mut_ptr().add(i), masked);
+        }
+    }
+    relu_mask_scalar(&mut d[full..n], &h[full..n]);
+}
+
+/// [`relu_mask`] with AVX-512F intrinsics, 16 lanes at a time, the tail in scalar code.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn relu_mask_avx512(d: &mut [f32], h: &[f32]) {
+    use std::arch::x86_64::{
+        _CMP_GT_OQ, _mm512_cmp_ps_mask, _mm512_loadu_ps, _mm512_maskz_mov_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+    };
+    let n = d.len().min(h.len());
+    let full = n - n % 16;
+    let zero = _mm512_setzero_ps();
+    for i in (0..full).step_by(16) {
+        // SAFETY: i + 16 ≤ full ≤ n, the length of both slices; unaligned loads and stores.
+        unsafe {
+            let keep = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(_mm512_loadu_ps(h.as_ptr().add(i)), zero);
+            let masked = _mm512_maskz_mov_ps(keep, _mm512_loadu_ps(d.as_ptr().add(i)));
+            _mm512_storeu_ps(d.as_mut_ptr().add(i), masked);
         }
     }
     relu_mask_scalar(&mut d[full..n], &h[full..n]);
@@ -213,7 +253,7 @@ mod tests {
         let mut rng = crate::envs::Rng::seed_from(4);
         // 8-lane blocks and a tail; signed zeros, NaN and infinities among the masks and values.
         let specials = [0.0f32, -0.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE];
-        for n in [0, 1, 7, 8, 9, 64, 1000, 1003] {
+        for n in [0, 1, 7, 8, 9, 15, 16, 17, 33, 64, 1000, 1003] {
             let h: Vec<f32> = (0..n)
                 .map(|i| if i % 11 == 0 { specials[i % specials.len()] } else { rng.uniform_range(-1.0, 1.0) as f32 })
                 .collect();
@@ -227,6 +267,83 @@ mod tests {
             let want: Vec<f32> = d.iter().zip(&h).map(|(&d, &h)| if h > 0.0 { d } else { 0.0 }).collect();
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&fast), bits(&want), "n = {n}");
+        }
+    }
+
+    /// The dispatched kernels (AVX-512F, AVX2 or the baseline, whichever this CPU picks) against
+    /// the same formulas written as plain loops here, bit for bit: a kernel that fused a multiply
+    /// and an add, or summed in another order, in any of its builds fails on the CPUs that pick it.
+    #[test]
+    fn every_kernel_matches_its_plain_loop_bit_for_bit() {
+        let mut rng = crate::envs::Rng::seed_from(9);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for (rows, width) in [(1, 1), (3, 7), (5, 16), (256, 64), (37, 33), (2, 300)] {
+            let n = rows * width;
+            let mut draw =
+                |scale: f64| -> Vec<f32> { (0..n).map(|_| rng.uniform_range(-scale, scale) as f32).collect() };
+            let x = draw(3.0);
+            let h = draw(1.0);
+            let g = draw(0.1);
+            let bias: Vec<f32> = x[..width].iter().map(|v| v * 0.5).collect();
+            let label = format!("{rows}×{width}");
+
+            for activation in [Some(crate::nn::Activation::Relu), Some(crate::nn::Activation::Tanh), None] {
+                let mut fast = x.clone();
+                bias_activation(&mut fast, &bias, activation);
+                let want: Vec<f32> = (0..n)
+                    .map(|i| {
+                        let v = x[i] + bias[i % width];
+                        match activation {
+                            Some(crate::nn::Activation::Relu) => v.max(0.0),
+                            Some(crate::nn::Activation::Tanh) => tanh(v),
+                            None => v,
+                        }
+                    })
+                    .collect();
+                assert_eq!(bits(&fast), bits(&want), "bias + {activation:?}, {label}");
+            }
+
+            let mut fast = x.clone();
+            tanh_mask(&mut fast, &h);
+            let want: Vec<f32> = x.iter().zip(&h).map(|(d, h)| d * (1.0 - h * h)).collect();
+            assert_eq!(bits(&fast), bits(&want), "tanh_mask, {label}");
+
+            let mut sums = vec![f32::NAN; width];
+            column_sums(&x, &mut sums);
+            let mut want = vec![0.0f32; width];
+            for i in 0..rows {
+                for j in 0..width {
+                    want[j] += x[i * width + j];
+                }
+            }
+            assert_eq!(bits(&sums), bits(&want), "column_sums, {label}");
+
+            let k = AdamStep {
+                b1: 0.9,
+                b2: 0.999,
+                step_size: 3e-4 / 0.1,
+                inv_sqrt_bias2: 1.0 / 0.001f32.sqrt(),
+                eps: 1e-8,
+            };
+            let (mut p, mut m, mut v) = (x.clone(), h.clone(), h.iter().map(|h| h * h).collect::<Vec<_>>());
+            let (mut wp, mut wm, mut wv) = (p.clone(), m.clone(), v.clone());
+            adam(k, &mut p, &g, &mut m, &mut v);
+            for i in 0..n {
+                wm[i] = k.b1 * wm[i] + (1.0 - k.b1) * g[i];
+                wv[i] = k.b2 * wv[i] + (1.0 - k.b2) * g[i] * g[i];
+                wp[i] -= k.step_size * wm[i] / (wv[i].sqrt() * k.inv_sqrt_bias2 + k.eps);
+            }
+            assert_eq!((bits(&p), bits(&m), bits(&v)), (bits(&wp), bits(&wm), bits(&wv)), "adam, {label}");
+
+            let mut target = h.clone();
+            polyak(&mut target, &x, 0.995, 0.005);
+            let want: Vec<f32> = h.iter().zip(&x).map(|(t, o)| 0.995 * t + 0.005 * o).collect();
+            assert_eq!(bits(&target), bits(&want), "polyak, {label}");
+
+            assert!(all_finite(&x), "all_finite, {label}");
+            let mut bad = x.clone();
+            bad[n - 1] = f32::NAN;
+            assert!(!all_finite(&bad), "all_finite with a NaN last, {label}");
         }
     }
 

@@ -122,7 +122,7 @@ pub fn relu_mask(d: &mut [f32], h: &[f32]) {
     relu_mask_scalar(d, h);
 }
 
-/// [`relu_mask`] as the portable select: the fallback, and the AVX2 form's tail.
+/// [`relu_mask`] as the portable select: the fallback, and the tail of the AVX2 and AVX-512 forms.
 fn relu_mask_scalar(d: &mut [f32], h: &[f32]) {
     for (d, &hv) in d.iter_mut().zip(h) {
         *d = if hv > 0.0 { *d } else { 0.0 };
@@ -251,7 +251,7 @@ mod tests {
     #[test]
     fn relu_mask_matches_the_scalar_select_bit_for_bit() {
         let mut rng = crate::envs::Rng::seed_from(4);
-        // 8-lane blocks and a tail; signed zeros, NaN and infinities among the masks and values.
+        // 8- and 16-lane blocks and tails; signed zeros, NaN and infinities among the masks and values.
         let specials = [0.0f32, -0.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE];
         for n in [0, 1, 7, 8, 9, 15, 16, 17, 33, 64, 1000, 1003] {
             let h: Vec<f32> = (0..n)

@@ -29,6 +29,15 @@
 //! With `--null-sets K`, the frontier is built on K disjoint sets of evaluation episodes, and on
 //! each the hover controller at the midpoints between the frontier's altitudes is judged against
 //! it: the spread of those gaps is the gap's own noise for a policy on the frontier.
+//!
+//! With `--runs` and `--eval-sets K`, each run's policy and the frontier's controllers also fly
+//! K more disjoint sets of `--episodes` episodes (the null sets' seeds: the final evaluation's
+//! first seed + 7 000 000 onward, away from the validation's and the final evaluation's). On
+//! each set the policy is judged against the frontier built on that set, as `mean_vs_cvar`
+//! judges it on its one set; the example prints the K gaps, their mean and standard deviation,
+//! and the gap on all K·episodes episodes pooled, against the frontier on the same pooled
+//! episodes. The standard deviation is the noise of one seed's gap from its evaluation alone
+//! (the policy fixed); the pooled gap is that policy's gap measured K times more precisely.
 
 use clap::Parser;
 use std::path::{Path, PathBuf};
@@ -52,6 +61,41 @@ struct Args {
     /// Disjoint evaluation sets for the frontier gap's noise (0: none).
     #[arg(long, default_value_t = 0)]
     null_sets: usize,
+    /// With `--runs`: disjoint evaluation sets on which to judge each run's policy again (0: none).
+    #[arg(long, default_value_t = 0)]
+    eval_sets: usize,
+}
+
+/// Seed offset of the extra evaluation sets from the final evaluation's first seed.
+const SET_OFFSET: u64 = 7_000_000;
+
+/// A frontier built from the per-episode results of its controllers on `range` of their
+/// episodes (one slice of a longer evaluation).
+fn frontier_on(
+    altitudes: &[f64],
+    reports: &[EvalReport],
+    range: std::ops::Range<usize>,
+    alpha: f64,
+) -> Result<HoverFrontier, Box<dyn std::error::Error>> {
+    let mut points = Vec::new();
+    for (&altitude, r) in altitudes.iter().zip(reports) {
+        let (ret, cvar, crash_rate) = slice_stats(r, range.clone(), alpha)?;
+        points.push(compare::FrontierPoint { altitude, ret, cvar, crash_rate });
+    }
+    Ok(HoverFrontier { points })
+}
+
+/// Mean return, CVaR_α of the episode cost and crash rate of `range` of a report's episodes.
+fn slice_stats(
+    r: &EvalReport,
+    range: std::ops::Range<usize>,
+    alpha: f64,
+) -> Result<(f64, f64, f64), Box<dyn std::error::Error>> {
+    let n = range.len() as f64;
+    let ret = r.returns[range.clone()].iter().sum::<f64>() / n;
+    let cvar = tailsafe::risk::cvar(&r.costs[range.clone()], alpha)?;
+    let crashes = r.crashed[range].iter().filter(|c| **c).count() as f64;
+    Ok((ret, cvar, crashes / n))
 }
 
 /// The learner's configuration file when `--config` is not given (as in `mean_vs_cvar`).
@@ -136,6 +180,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let frontier: HoverFrontier =
         compare::hover_frontier(&cfg, |_| {})?.ok_or("the frontier needs the drone and altitudes")?;
     let final_eval = eval_cfg(&cfg)?;
+    // The extra sets: one long evaluation of each frontier controller, sliced per set.
+    let n = cfg.episodes;
+    let long_eval =
+        EvalConfig { episodes: n * args.eval_sets, seed: cfg.final_eval_seed + SET_OFFSET, ..final_eval.clone() };
+    let mut frontiers = Vec::new();
+    if args.eval_sets > 0 {
+        let mut reports = Vec::new();
+        for &altitude in &cfg.frontier_altitudes {
+            reports.push(eval::evaluate(
+                &mut env,
+                &mut HoverPolicy(HoverController::new(&drone, altitude)),
+                &long_eval,
+            )?);
+        }
+        for k in 0..args.eval_sets {
+            frontiers.push(frontier_on(&cfg.frontier_altitudes, &reports, k * n..(k + 1) * n, alpha)?);
+        }
+        frontiers.push(frontier_on(&cfg.frontier_altitudes, &reports, 0..n * args.eval_sets, alpha)?);
+    }
     for dir in &args.runs {
         let spec = RunSpec::load(dir)?;
         let setpoint =
@@ -158,6 +221,46 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             report.ret.mean,
             frontier.judge(c, report.ret.mean)
         );
+        if args.eval_sets > 0 {
+            let (mut set_env, mut learner) = spec.load_policy(dir, &[], PolicyChoice::Selected)?;
+            let long = eval::evaluate(set_env.as_mut(), learner.as_mut(), &long_eval)?;
+            let gap =
+                |f: &HoverFrontier, range: std::ops::Range<usize>| -> Result<String, Box<dyn std::error::Error>> {
+                    let (ret, c, _) = slice_stats(&long, range, alpha)?;
+                    Ok(match f.return_at(c) {
+                        Some(at) => format!("{c:.2} / {ret:.1} ({:+.1})", ret - at),
+                        None => format!("{c:.2} / {ret:.1} (outside)"),
+                    })
+                };
+            let mut gaps = Vec::new();
+            let mut line = Vec::new();
+            for (k, f) in frontiers.iter().take(args.eval_sets).enumerate() {
+                let (ret, c, _) = slice_stats(&long, k * n..(k + 1) * n, alpha)?;
+                if let Some(at) = f.return_at(c) {
+                    gaps.push(ret - at);
+                }
+                line.push(gap(f, k * n..(k + 1) * n)?);
+            }
+            let (mean, _) = mean_sd(&gaps);
+            let sd = if gaps.len() > 1 {
+                (gaps.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / (gaps.len() - 1) as f64).sqrt()
+            } else {
+                f64::NAN
+            };
+            let below = gaps.iter().filter(|g| **g < 0.0).count();
+            println!(
+                "  {} more sets of {n} episodes (CVaR_{alpha} / return (gap)): {}",
+                args.eval_sets,
+                line.join(", ")
+            );
+            println!(
+                "  their gaps: mean {mean:+.2}, standard deviation {sd:.2}, {below} of {} below the frontier; \
+                 pooled over the {} episodes: {}",
+                gaps.len(),
+                n * args.eval_sets,
+                gap(&frontiers[args.eval_sets], 0..n * args.eval_sets)?
+            );
+        }
         let setpoints: Vec<f64> = rec.actions.iter().map(|a| setpoint.altitude_of(*a)).collect();
         let (mean, sd) = mean_sd(&setpoints);
         let mut sorted = setpoints.clone();

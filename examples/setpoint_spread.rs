@@ -310,3 +310,50 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tailsafe::compare::ComparisonConfig;
+    use tailsafe::env::EnvId;
+
+    /// Each slice of one long evaluation gives the frontier that `hover_frontier` builds on the
+    /// same episodes: the first slice is the final evaluation's own, the next one starts where
+    /// it ends.
+    #[test]
+    fn sliced_frontiers_are_the_frontiers_of_their_episodes() -> Result<(), Box<dyn std::error::Error>> {
+        let mut cfg = ComparisonConfig::new(EnvId::Drone);
+        cfg.episodes = 20;
+        cfg.frontier_altitudes = vec![0.4, 0.6, 0.9];
+        let alpha = cfg.risk_level.get();
+        let drone = cfg.config.drone.clone().unwrap_or_default();
+        let mut env = Drone::new(drone.clone())?;
+        let mut one = cfg.final_eval()?;
+        one.tail.bootstrap_resamples = 0;
+        let long = EvalConfig { episodes: 40, ..one };
+        let mut reports = Vec::new();
+        for &altitude in &cfg.frontier_altitudes {
+            reports.push(eval::evaluate(&mut env, &mut HoverPolicy(HoverController::new(&drone, altitude)), &long)?);
+        }
+        let mut next = cfg.clone();
+        next.final_eval_seed += 20;
+        for (set, range) in [(&cfg, 0..20), (&next, 20..40)] {
+            let sliced = frontier_on(&cfg.frontier_altitudes, &reports, range.clone(), alpha)?;
+            let built = compare::hover_frontier(set, |_| {})?.ok_or("no frontier")?;
+            assert_eq!(sliced.points.len(), built.points.len());
+            for (s, b) in sliced.points.iter().zip(&built.points) {
+                let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + y.abs());
+                assert!(
+                    s.altitude == b.altitude
+                        && close(s.ret, b.ret)
+                        && close(s.cvar, b.cvar)
+                        && close(s.crash_rate, b.crash_rate),
+                    "episodes {range:?}: sliced {s:?}, built {b:?}"
+                );
+            }
+        }
+        // The two sets are different episodes (else the test could not tell the slices apart).
+        assert_ne!(reports[0].returns[..20], reports[0].returns[20..]);
+        Ok(())
+    }
+}

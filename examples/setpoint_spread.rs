@@ -66,7 +66,8 @@ struct Args {
     eval_sets: usize,
 }
 
-/// Seed offset of the extra evaluation sets from the final evaluation's first seed.
+/// Seed offset of the null sets and the extra evaluation sets from the final evaluation's first
+/// seed.
 const SET_OFFSET: u64 = 7_000_000;
 
 /// A frontier built from the per-episode results of its controllers on `range` of their
@@ -125,6 +126,15 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
     (mean, (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt())
 }
 
+/// The sample standard deviation (n − 1 in the denominator); NaN below two values.
+fn sample_sd(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return f64::NAN;
+    }
+    let mean = mean_sd(v).0;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
     let cfg = args.compare.comparison(Some(Path::new(CONFIG)))?;
@@ -144,7 +154,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for k in 0..args.null_sets as u64 {
             // Disjoint from the final evaluation's and the validation's episodes.
             let mut set = cfg.clone();
-            set.final_eval_seed = base + 7_000_000 + k * cfg.episodes as u64;
+            set.final_eval_seed = base + SET_OFFSET + k * cfg.episodes as u64;
             let frontier =
                 compare::hover_frontier(&set, |_| {})?.ok_or("the frontier needs the drone and altitudes")?;
             let mut line = format!("set {k} (episodes from seed {}):", set.final_eval_seed);
@@ -163,9 +173,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             println!("{line}");
         }
-        let n = gaps.len() as f64;
-        let mean = gaps.iter().sum::<f64>() / n;
-        let sd = (gaps.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let (mean, sd) = (mean_sd(&gaps).0, sample_sd(&gaps));
         let worst = gaps.iter().copied().fold(f64::INFINITY, f64::min);
         println!(
             "hover controllers between the frontier's altitudes, {} gaps: mean {mean:+.2}, standard deviation {sd:.2}, \
@@ -224,29 +232,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if args.eval_sets > 0 {
             let (mut set_env, mut learner) = spec.load_policy(dir, &[], PolicyChoice::Selected)?;
             let long = eval::evaluate(set_env.as_mut(), learner.as_mut(), &long_eval)?;
-            let gap =
-                |f: &HoverFrontier, range: std::ops::Range<usize>| -> Result<String, Box<dyn std::error::Error>> {
-                    let (ret, c, _) = slice_stats(&long, range, alpha)?;
-                    Ok(match f.return_at(c) {
-                        Some(at) => format!("{c:.2} / {ret:.1} ({:+.1})", ret - at),
-                        None => format!("{c:.2} / {ret:.1} (outside)"),
-                    })
+            // The policy's CVaR and return on `range` of the long evaluation, judged against `f`.
+            let judge = |f: &HoverFrontier, range: std::ops::Range<usize>| -> Result<_, Box<dyn std::error::Error>> {
+                let (ret, c, _) = slice_stats(&long, range, alpha)?;
+                let gap = f.return_at(c).map(|at| ret - at);
+                let text = match gap {
+                    Some(g) => format!("{c:.2} / {ret:.1} ({g:+.1})"),
+                    None => format!("{c:.2} / {ret:.1} (outside)"),
                 };
-            let mut gaps = Vec::new();
-            let mut line = Vec::new();
+                Ok((text, gap))
+            };
+            let (mut gaps, mut line) = (Vec::new(), Vec::new());
             for (k, f) in frontiers.iter().take(args.eval_sets).enumerate() {
-                let (ret, c, _) = slice_stats(&long, k * n..(k + 1) * n, alpha)?;
-                if let Some(at) = f.return_at(c) {
-                    gaps.push(ret - at);
-                }
-                line.push(gap(f, k * n..(k + 1) * n)?);
+                let (text, gap) = judge(f, k * n..(k + 1) * n)?;
+                gaps.extend(gap);
+                line.push(text);
             }
             let (mean, _) = mean_sd(&gaps);
-            let sd = if gaps.len() > 1 {
-                (gaps.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / (gaps.len() - 1) as f64).sqrt()
-            } else {
-                f64::NAN
-            };
+            let sd = sample_sd(&gaps);
             let below = gaps.iter().filter(|g| **g < 0.0).count();
             println!(
                 "  {} more sets of {n} episodes (CVaR_{alpha} / return (gap)): {}",
@@ -258,7 +261,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                  pooled over the {} episodes: {}",
                 gaps.len(),
                 n * args.eval_sets,
-                gap(&frontiers[args.eval_sets], 0..n * args.eval_sets)?
+                judge(&frontiers[args.eval_sets], 0..n * args.eval_sets)?.0
             );
         }
         let setpoints: Vec<f64> = rec.actions.iter().map(|a| setpoint.altitude_of(*a)).collect();

@@ -248,6 +248,11 @@ pub fn polyak(target: &mut [f32], online: &[f32], keep: f32, tau: f32) {
 mod tests {
     use super::*;
 
+    /// The bit patterns of `v`, so that a comparison tells −0 from 0 and compares NaNs.
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
     #[test]
     fn relu_mask_matches_the_scalar_select_bit_for_bit() {
         let mut rng = crate::envs::Rng::seed_from(4);
@@ -265,7 +270,6 @@ mod tests {
             let mut fast = d.clone();
             relu_mask(&mut fast, &h);
             let want: Vec<f32> = d.iter().zip(&h).map(|(&d, &h)| if h > 0.0 { d } else { 0.0 }).collect();
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&fast), bits(&want), "n = {n}");
         }
     }
@@ -276,7 +280,6 @@ mod tests {
     #[test]
     fn every_kernel_matches_its_plain_loop_bit_for_bit() {
         let mut rng = crate::envs::Rng::seed_from(9);
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for (rows, width) in [(1, 1), (3, 7), (5, 16), (256, 64), (37, 33), (2, 300)] {
             let n = rows * width;
             let mut draw =

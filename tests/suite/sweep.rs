@@ -121,6 +121,19 @@ fn kill_group(child: &mut std::process::Child) {
     let _ = child.wait();
 }
 
+/// Whether the run `name` under `runs` has finished (its final evaluation is written).
+fn finished(runs: &Path, name: &str) -> bool {
+    runs.join(name).join("final_eval.json").exists()
+}
+
+/// Whether the run `name` under `runs` is unfinished with a checkpoint before the last step
+/// (latest.json names `state-{step:010}.json`).
+fn midway(runs: &Path, name: &str) -> bool {
+    let latest = std::fs::read_to_string(runs.join(name).join("checkpoint/latest.json")).unwrap_or_default();
+    let step = latest.split("state-").nth(1).and_then(|t| t.get(..10)).and_then(|t| t.parse::<u64>().ok());
+    !finished(runs, name) && step.is_some_and(|step| step < STEPS)
+}
+
 #[test]
 fn an_interrupted_sweep_resumes_to_the_same_analysis_and_slurm_tasks_match_the_local_backend() {
     let dir = scratch("sweep_tiny");
@@ -147,36 +160,41 @@ fn an_interrupted_sweep_resumes_to_the_same_analysis_and_slurm_tasks_match_the_l
     assert!(o.status.success() && text(&o).matches("had finished: skipped").count() == 4, "{}", text(&o));
 
     // Killed midway (the sweep and its workers, once a run has finished or checkpointed).
-    let killed = dir.join("killed");
-    let mut child = tailsafe()
-        .args(["sweep", "--config", s(&file), "--out", s(&killed), "--workers", "2", "--threads", "1"])
-        .process_group(0)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("the sweep starts");
-    let runs = killed.join("runs");
-    let finished = |n: &&str| runs.join(n).join("final_eval.json").exists();
-    // Unfinished with a checkpoint before the last step (latest.json names `state-{step:010}.json`).
-    let midway = |n: &&str| {
-        let latest = std::fs::read_to_string(runs.join(n).join("checkpoint/latest.json")).unwrap_or_default();
-        let step = latest.split("state-").nth(1).and_then(|t| t.get(..10)).and_then(|t| t.parse::<u64>().ok());
-        !finished(n) && step.is_some_and(|step| step < STEPS)
+    // The state is read again after the kill: a run seen midway may finish before the kill lands,
+    // and such an attempt cannot test a resume, so it is tried again (at most three times).
+    let mut attempt = 0;
+    let (killed, runs, resumed) = loop {
+        let killed = dir.join(format!("killed{attempt}"));
+        let runs = killed.join("runs");
+        let mut child = tailsafe()
+            .args(["sweep", "--config", s(&file), "--out", s(&killed), "--workers", "2", "--threads", "1"])
+            .process_group(0)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("the sweep starts");
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while !(RUNS.iter().any(|n| finished(&runs, n)) && RUNS.iter().any(|n| midway(&runs, n)))
+            && Instant::now() < deadline
+            && child.try_wait().expect("wait").is_none()
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let interrupted = child.try_wait().expect("wait").is_none();
+        kill_group(&mut child);
+        assert!(interrupted, "the sweep finished before it could be killed: make its runs longer");
+        let resumed: Vec<&str> = RUNS.iter().copied().filter(|n| midway(&runs, n)).collect();
+        attempt += 1;
+        if (!resumed.is_empty() && RUNS.iter().any(|n| finished(&runs, n))) || attempt == 3 {
+            break (killed, runs, resumed);
+        }
     };
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !(RUNS.iter().any(finished) && RUNS.iter().any(midway))
-        && Instant::now() < deadline
-        && child.try_wait().expect("wait").is_none()
-    {
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let interrupted = child.try_wait().expect("wait").is_none();
-    kill_group(&mut child);
-    assert!(interrupted, "the sweep finished before it could be killed: make its runs longer");
-    let resumed: Vec<&str> = RUNS.iter().copied().filter(|n| midway(n)).collect();
-    assert!(!resumed.is_empty() && RUNS.iter().any(finished), "killed too early or too late");
+    assert!(
+        !resumed.is_empty() && RUNS.iter().any(|n| finished(&runs, n)),
+        "killed too early or too late ({attempt} attempts)"
+    );
     // A run killed between its last checkpoint and its final evaluation: only the evaluation is left.
-    let evaluated = RUNS.iter().copied().find(|n| finished(n)).expect("a finished run");
+    let evaluated = RUNS.iter().copied().find(|n| finished(&runs, n)).expect("a finished run");
     std::fs::remove_file(runs.join(evaluated).join("final_eval.json")).expect("remove final_eval.json");
     let o = run(&["sweep", "--config", s(&file), "--out", s(&killed), "--workers", "2", "--threads", "1"]);
     assert!(o.status.success(), "{}", text(&o));

@@ -46,7 +46,8 @@
 //! - Costs are losses (larger is worse); the constraint is on the episode cost, `limit` d.
 //! - Everything fallible returns [`Result`] with an [`Error`] that names the bad value.
 //! - Same seed, same result: training and evaluation are deterministic given their seeds (and the
-//!   same machine: the GEMM kernels are chosen by CPU features).
+//!   same machine: the GEMM kernels are chosen by CPU features; the actor's `tanh`, `exp` and
+//!   `log1p` are the crate's own, [`nn::fdlibm`], and do not depend on the C library).
 
 pub mod error;
 pub mod memory;

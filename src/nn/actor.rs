@@ -9,7 +9,7 @@
 //! Actions live in [−1, 1]^act_dim; mapping them onto an environment's bounds is an affine map
 //! outside the density (as stable-baselines3 does), so the entropy target −|A| keeps its meaning.
 
-use super::{Adam, AdamConfig, Mlp, MlpSpec, Parallel, Tape};
+use super::{Adam, AdamConfig, Mlp, MlpSpec, Parallel, Tape, kernels};
 use crate::{Error, Result};
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
@@ -42,26 +42,22 @@ impl Default for LogStdBounds {
 }
 
 impl LogStdBounds {
-    fn apply(&self, raw: f32) -> f32 {
-        match *self {
-            LogStdBounds::Clip { min, max } => raw.clamp(min, max),
-            LogStdBounds::Tanh { min, max } => min + 0.5 * (max - min) * (raw.tanh() + 1.0),
-        }
-    }
-
-    /// ∂ log σ / ∂ρ.
-    fn derivative(&self, raw: f32) -> f32 {
+    /// log σ = bound(ρ) and ∂log σ/∂ρ for each raw output ρ.
+    fn apply(&self, raw: &[f32], log_std: &mut Vec<f32>, slope: &mut Vec<f32>) {
+        log_std.clear();
+        slope.clear();
         match *self {
             LogStdBounds::Clip { min, max } => {
-                if raw > min && raw < max {
-                    1.0
-                } else {
-                    0.0
-                }
+                log_std.extend(raw.iter().map(|r| r.clamp(min, max)));
+                slope.extend(raw.iter().map(|&r| if r > min && r < max { 1.0 } else { 0.0 }));
             }
             LogStdBounds::Tanh { min, max } => {
-                let t = raw.tanh();
-                0.5 * (max - min) * (1.0 - t * t)
+                log_std.extend_from_slice(raw);
+                kernels::tanh_in_place(log_std);
+                slope.extend(log_std.iter().map(|t| 0.5 * (max - min) * (1.0 - t * t)));
+                for v in log_std.iter_mut() {
+                    *v = min + 0.5 * (max - min) * (*v + 1.0);
+                }
             }
         }
     }
@@ -91,6 +87,12 @@ pub struct ActorSample {
     pub raw_log_std: Vec<f32>,
     /// ∂L/∂[μ, ρ] for the network's backward pass, `[batch, 2·act_dim]`.
     d_out: Vec<f32>,
+    /// μ, log σ, ∂log σ/∂ρ, u = μ + σε and softplus(−2u), `[batch, act_dim]` each.
+    mu: Vec<f32>,
+    log_std: Vec<f32>,
+    log_std_slope: Vec<f32>,
+    u: Vec<f32>,
+    softplus: Vec<f32>,
 }
 
 /// The tanh-squashed Gaussian policy with its optimiser. See the module documentation.
@@ -106,12 +108,6 @@ pub struct SquashedGaussianActor {
 
 const HALF_LOG_2PI: f32 = 0.918_938_5;
 const LN_2: f32 = std::f32::consts::LN_2;
-
-/// softplus(x) = log(1 + eˣ), computed without overflow.
-#[inline]
-fn softplus(x: f32) -> f32 {
-    x.max(0.0) + (-x.abs()).exp().ln_1p()
-}
 
 impl SquashedGaussianActor {
     /// An actor for `obs_dim` observations and `act_dim` actions with ReLU hidden layers.
@@ -148,40 +144,46 @@ impl SquashedGaussianActor {
         let d = self.act_dim;
         debug_assert_eq!(noise.len(), batch * d);
         let y = self.net.forward(obs, batch, tape);
-        out.action.resize(batch * d, 0.0);
-        out.log_prob.resize(batch, 0.0);
-        out.std.resize(batch * d, 0.0);
-        out.raw_log_std.resize(batch * d, 0.0);
+        out.mu.clear();
+        out.raw_log_std.clear();
+        for row in y.chunks_exact(2 * d).take(batch) {
+            out.mu.extend_from_slice(&row[..d]);
+            out.raw_log_std.extend_from_slice(&row[d..]);
+        }
         out.noise.clear();
         out.noise.extend_from_slice(noise);
-        for i in 0..batch {
-            let row = &y[i * 2 * d..(i + 1) * 2 * d];
-            let mut logp = 0.0f32;
-            for j in 0..d {
-                let (mu, raw) = (row[j], row[d + j]);
-                let log_std = self.bounds.apply(raw);
-                let std = log_std.exp();
-                let eps = noise[i * d + j];
-                let u = mu + std * eps;
-                out.action[i * d + j] = u.tanh();
-                out.std[i * d + j] = std;
-                out.raw_log_std[i * d + j] = raw;
-                logp += -0.5 * eps * eps - log_std - HALF_LOG_2PI - 2.0 * (LN_2 - u - softplus(-2.0 * u));
-            }
-            out.log_prob[i] = logp;
-        }
+        // log σ = bound(ρ), σ = exp(log σ), u = μ + σε, a = tanh u: each a pass over the batch
+        // (tanh, exp and softplus are vectorised, with the C library's rounding).
+        self.bounds.apply(&out.raw_log_std, &mut out.log_std, &mut out.log_std_slope);
+        out.std.clone_from(&out.log_std);
+        kernels::exp_in_place(&mut out.std);
+        out.u.clear();
+        out.u.extend(out.mu.iter().zip(&out.std).zip(noise).map(|((mu, std), eps)| mu + std * eps));
+        out.action.clone_from(&out.u);
+        kernels::tanh_in_place(&mut out.action);
+        out.softplus.clear();
+        out.softplus.extend(out.u.iter().map(|u| -2.0 * u));
+        kernels::softplus_in_place(&mut out.softplus);
+        // log π(a|s) = Σ_j [−½ε_j² − log σ_j − ½log 2π − 2(log 2 − u_j − softplus(−2u_j))].
+        out.log_prob.clear();
+        let rows = noise.chunks_exact(d).zip(out.log_std.chunks_exact(d)).zip(out.u.chunks_exact(d));
+        out.log_prob.extend(rows.zip(out.softplus.chunks_exact(d)).map(|(((eps, log_std), u), sp)| {
+            let terms = eps.iter().zip(log_std).zip(u).zip(sp);
+            terms.fold(0.0f32, |logp, (((eps, log_std), u), sp)| {
+                logp + (-0.5 * eps * eps - log_std - HALF_LOG_2PI - 2.0 * (LN_2 - u - sp))
+            })
+        }));
     }
 
     /// The deterministic action tanh(μ) for `batch` observations (evaluation).
     pub fn deterministic(&self, obs: &[f32], batch: usize, tape: &mut Tape, action: &mut Vec<f32>) {
         let d = self.act_dim;
         let y = self.net.forward(obs, batch, tape);
-        action.resize(batch * d, 0.0);
-        for i in 0..batch {
-            for j in 0..d {
-                action[i * d + j] = y[i * 2 * d + j].tanh();
-            }
+        action.clear();
+        for row in y.chunks_exact(2 * d).take(batch) {
+            action.extend_from_slice(&row[..d]);
         }
+        kernels::tanh_in_place(action);
     }
 
     /// Backward pass of a loss `L(a, log π)` through a sample made by
@@ -216,7 +218,7 @@ impl SquashedGaussianActor {
                 let du = d_action[k] * (1.0 - a * a) + d_logp * 2.0 * a;
                 let d_log_std = du * sample.std[k] * sample.noise[k] - d_logp;
                 sample.d_out[i * 2 * d + j] = du;
-                sample.d_out[i * 2 * d + d + j] = d_log_std * self.bounds.derivative(sample.raw_log_std[k]);
+                sample.d_out[i * 2 * d + d + j] = d_log_std * sample.log_std_slope[k];
             }
         }
         self.net.backward_parallel(obs, tape, &sample.d_out, Some(&mut self.grads), None, parallel);
@@ -257,6 +259,52 @@ mod tests {
     use super::*;
     use crate::envs::Rng;
     use candle_core::{Device, Var};
+
+    /// The vectorised passes of `sample` and `deterministic` give the bits of the per-element
+    /// formula (as the actor computed it before them, with the same tanh, exp and softplus), on
+    /// a batch whose length is not a multiple of the vector width, with raw outputs far outside
+    /// the log-std bounds.
+    #[test]
+    fn sample_gives_the_bits_of_the_per_element_formula() {
+        use super::super::fdlibm::{expf, softplus, tanhf};
+        for bounds in [LogStdBounds::Clip { min: -20.0, max: 2.0 }, LogStdBounds::Tanh { min: -5.0, max: 2.0 }] {
+            let mut rng = Rng::seed_from(9);
+            let mut actor =
+                SquashedGaussianActor::new(3, 2, &[8], bounds, AdamConfig::with_lr(1e-3), &mut rng).unwrap();
+            for p in actor.net.params_mut() {
+                *p *= 40.0;
+            }
+            let batch = 37;
+            let obs: Vec<f32> = (0..batch * 3).map(|i| (i as f32 * 0.37).sin()).collect();
+            let noise: Vec<f32> = (0..batch * 2).map(|i| 2.5 * (i as f32 * 0.91).cos()).collect();
+            let mut tape = Tape::default();
+            let mut s = ActorSample::default();
+            actor.sample(&obs, batch, &noise, &mut tape, &mut s);
+            let y = actor.net.forward(&obs, batch, &mut Tape::default()).to_vec();
+            let mut deterministic = Vec::new();
+            actor.deterministic(&obs, batch, &mut Tape::default(), &mut deterministic);
+            let mut raw_range = (f32::INFINITY, f32::NEG_INFINITY);
+            for i in 0..batch {
+                let mut logp = 0.0f32;
+                for j in 0..2 {
+                    let (mu, raw, eps) = (y[i * 4 + j], y[i * 4 + 2 + j], noise[i * 2 + j]);
+                    raw_range = (raw_range.0.min(raw), raw_range.1.max(raw));
+                    let log_std = match bounds {
+                        LogStdBounds::Clip { min, max } => raw.clamp(min, max),
+                        LogStdBounds::Tanh { min, max } => min + 0.5 * (max - min) * (tanhf(raw) + 1.0),
+                    };
+                    let std = expf(log_std);
+                    let u = mu + std * eps;
+                    assert_eq!(s.action[i * 2 + j].to_bits(), tanhf(u).to_bits(), "{bounds:?} action[{i}, {j}]");
+                    assert_eq!(s.std[i * 2 + j].to_bits(), std.to_bits(), "{bounds:?} std[{i}, {j}]");
+                    assert_eq!(deterministic[i * 2 + j].to_bits(), tanhf(mu).to_bits(), "{bounds:?} tanh μ[{i}, {j}]");
+                    logp += -0.5 * eps * eps - log_std - HALF_LOG_2PI - 2.0 * (LN_2 - u - softplus(-2.0 * u));
+                }
+                assert_eq!(s.log_prob[i].to_bits(), logp.to_bits(), "{bounds:?} log π[{i}]");
+            }
+            assert!(raw_range.0 < -20.0 && raw_range.1 > 2.0, "raw outputs {raw_range:?} should pass both bounds");
+        }
+    }
 
     /// The log-density against candle autograd of the textbook formula
     /// log N(u; μ, σ) − log(1 − tanh²u), and the gradients of a loss through the sample.

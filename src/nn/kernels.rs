@@ -11,7 +11,9 @@
 //! are another matter: see the crate's docs on determinism).
 
 /// Run `$body` (an expression using only inlined code) in a function compiled with AVX-512F
-/// when the CPU has it, with AVX2 when it has that, and in the baseline build otherwise.
+/// when the CPU has it, with AVX2 when it has that, and in the baseline build otherwise. Both
+/// vector builds also enable FMA, so that an explicit `mul_add` (in [`super::fdlibm::expf`]) is
+/// one instruction rather than a call; the compiler never fuses a multiply and an add itself.
 macro_rules! dispatch {
     ($name:ident ( $($arg:ident : $ty:ty),* ) $body:block) => {
         dispatch!($name ( $($arg : $ty),* ) -> () $body)
@@ -21,16 +23,17 @@ macro_rules! dispatch {
         fn body($($arg: $ty),*) -> $ret $body
         #[cfg(target_arch = "x86_64")]
         {
-            #[target_feature(enable = "avx512f")]
+            #[target_feature(enable = "avx512f,fma")]
             unsafe fn avx512($($arg: $ty),*) -> $ret { body($($arg),*) }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked just above).
+            let fma = std::arch::is_x86_feature_detected!("fma");
+            if fma && std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
                 return unsafe { avx512($($arg),*) };
             }
-            #[target_feature(enable = "avx2")]
+            #[target_feature(enable = "avx2,fma")]
             unsafe fn avx2($($arg: $ty),*) -> $ret { body($($arg),*) }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2 (checked just above).
+            if fma && std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
                 return unsafe { avx2($($arg),*) };
             }
         }
@@ -84,6 +87,35 @@ pub fn tanh(x: f32) -> f32 {
     let p = ((((((A[6] * x2 + A[5]) * x2 + A[4]) * x2 + A[3]) * x2 + A[2]) * x2 + A[1]) * x2 + A[0]) * x;
     let q = ((B[3] * x2 + B[2]) * x2 + B[1]) * x2 + B[0];
     p / q
+}
+
+/// `x ← tanh x` for each element, rounded as the C library's `tanhf`
+/// ([`super::fdlibm::tanhf`]; not the faster [`tanh`] of the hidden layers).
+pub fn tanh_in_place(xs: &mut [f32]) {
+    dispatch!(tanh_in_place(xs: &mut [f32]) {
+        for x in xs.iter_mut() {
+            *x = super::fdlibm::tanhf(*x);
+        }
+    });
+}
+
+/// `x ← eˣ` for each element, rounded as the C library's `expf` ([`super::fdlibm::expf`]).
+pub fn exp_in_place(xs: &mut [f32]) {
+    dispatch!(exp_in_place(xs: &mut [f32]) {
+        for x in xs.iter_mut() {
+            *x = super::fdlibm::expf(*x);
+        }
+    });
+}
+
+/// `x ← softplus(x) = log(1 + eˣ)` for each element, computed without overflow as
+/// max(x, 0) + log1p(e^−|x|) by [`super::fdlibm::softplus`].
+pub fn softplus_in_place(xs: &mut [f32]) {
+    dispatch!(softplus_in_place(xs: &mut [f32]) {
+        for x in xs.iter_mut() {
+            *x = super::fdlibm::softplus(*x);
+        }
+    });
 }
 
 fn bias_add(out: &mut [f32], bias: &[f32]) {

@@ -10,6 +10,7 @@
 //! | [`Adam`] | fused Adam over a flat buffer, with checkpointable state |
 //! | [`polyak()`] | target-network averaging |
 //! | [`Parallel`] | two lanes for independent networks; flush-to-zero for training threads |
+//! | [`fdlibm`] | the actor's `tanhf`, `expf`, `log1pf` without branches (they vectorise), bit for bit the C library's |
 //! | [`gemm`] | candle's GEMM kernel called directly, with a recorder for GEMM-only references |
 //!
 //! ## Why the hot path does not build a candle graph
@@ -28,6 +29,7 @@
 pub mod actor;
 pub mod adam;
 pub mod critic;
+pub mod fdlibm;
 pub mod gemm;
 pub mod kernels;
 pub mod mlp;

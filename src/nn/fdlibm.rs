@@ -20,8 +20,11 @@
 //! it makes those runs independent of the C library: a newer glibc or musl rounds `tanhf`
 //! differently, these do not.
 //!
-//! The integer casts saturate and the shifts are masked, so lanes whose branch is not taken
-//! compute harmless garbage and never panic.
+//! The float-to-integer conversion is clamped first and the shifts are masked, so lanes whose
+//! branch is not taken compute harmless garbage and never panic. They pay off in loops compiled
+//! for AVX2 or AVX-512 with FMA (the kernels `tanh_in_place`, `exp_in_place` and
+//! `softplus_in_place`): one at a time they compute every branch, and in a baseline x86-64 build
+//! `expf`'s `mul_add` is a call to the C library's `fma`.
 
 /// `if c { a } else { b }` on values, which the vectoriser turns into a blend.
 #[inline(always)]

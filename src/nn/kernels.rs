@@ -219,15 +219,43 @@ pub fn tanh_mask(d: &mut [f32], h: &[f32]) {
 }
 
 /// `sums[j] = Σ_i rows[i, j]` (column sums; the bias gradient).
+///
+/// Blocks of 64, 16, 4 and 1 columns each keep their running sums in registers over all rows,
+/// so the loop waits on the adds rather than on storing and reloading the sums every row. Each
+/// column is still summed row by row from 0, so the bits are those of the plain loop.
 pub fn column_sums(rows: &[f32], sums: &mut [f32]) {
     dispatch!(column_sums(rows: &[f32], sums: &mut [f32]) {
-        sums.fill(0.0);
-        for row in rows.chunks_exact(sums.len()) {
-            for (acc, v) in sums.iter_mut().zip(row) {
-                *acc += v;
-            }
+        let width = sums.len();
+        let mut start = 0;
+        while width - start >= 64 {
+            sum_columns::<64>(rows, width, start, &mut sums[start..start + 64]);
+            start += 64;
+        }
+        while width - start >= 16 {
+            sum_columns::<16>(rows, width, start, &mut sums[start..start + 16]);
+            start += 16;
+        }
+        while width - start >= 4 {
+            sum_columns::<4>(rows, width, start, &mut sums[start..start + 4]);
+            start += 4;
+        }
+        while start < width {
+            sum_columns::<1>(rows, width, start, &mut sums[start..start + 1]);
+            start += 1;
         }
     });
+}
+
+/// `out[j] = Σ_i rows[i, start + j]` for the `W` columns from `start` (rows of `width`).
+#[inline(always)]
+fn sum_columns<const W: usize>(rows: &[f32], width: usize, start: usize, out: &mut [f32]) {
+    let mut acc = [0.0f32; W];
+    for row in rows.chunks_exact(width) {
+        for (a, v) in acc.iter_mut().zip(&row[start..start + W]) {
+            *a += v;
+        }
+    }
+    out.copy_from_slice(&acc);
 }
 
 /// Whether every value is finite: an integer OR over the exponent bits, which vectorises (a
@@ -312,7 +340,7 @@ mod tests {
     #[test]
     fn every_kernel_matches_its_plain_loop_bit_for_bit() {
         let mut rng = crate::envs::Rng::seed_from(9);
-        for (rows, width) in [(1, 1), (3, 7), (5, 16), (256, 64), (37, 33), (2, 300)] {
+        for (rows, width) in [(1, 1), (3, 7), (5, 16), (256, 64), (37, 33), (2, 300), (256, 4), (9, 85)] {
             let n = rows * width;
             let mut draw =
                 |scale: f64| -> Vec<f32> { (0..n).map(|_| rng.uniform_range(-scale, scale) as f32).collect() };

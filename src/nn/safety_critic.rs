@@ -25,7 +25,7 @@
 #![cfg_attr(not(feature = "training"), allow(dead_code))]
 
 use super::critic::{CriticNet, Job, concat_rows, on_lanes};
-use super::{AdamConfig, Parallel};
+use super::{AdamConfig, Parallel, kernels};
 use crate::risk::RiskMeasure;
 use crate::{Error, Result};
 use candle_core::Tensor;
@@ -151,7 +151,8 @@ pub struct GaussianSafetyCritic {
     act_dim: usize,
     /// The lanes of the standalone [`GaussianSafetyCritic::update`] (serial by default).
     parallel: std::sync::Arc<Parallel>,
-    scratch: Scratch,
+    /// Per-update buffers, boxed to keep the critic small (SAC holds it in an enum of cost terms).
+    scratch: Box<Scratch>,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -166,28 +167,31 @@ struct Scratch {
     actor_d_var: Vec<f32>,
     x: Vec<f32>,
     x_next: Vec<f32>,
+    /// V_c and ∂V_c/∂raw at (s, a), and V_c′ (with its unused slope) at (s′, a′).
+    var: Vec<f32>,
+    var_slope: Vec<f32>,
+    var_next: Vec<f32>,
+    var_next_slope: Vec<f32>,
 }
 
-#[inline]
-fn softplus(x: f32) -> f32 {
-    x.max(0.0) + (-x.abs()).exp().ln_1p()
-}
-
-#[inline]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// V_c = clip(softplus(raw)) and ∂V_c/∂raw (zero where the clip is active).
-#[inline]
-fn variance_and_slope(raw: f32) -> (f32, f32) {
-    let sp = softplus(raw);
-    if sp <= VARIANCE_MIN {
-        (VARIANCE_MIN, 0.0)
-    } else if sp >= VARIANCE_MAX {
-        (VARIANCE_MAX, 0.0)
-    } else {
-        (sp, sigmoid(raw))
+/// V_c = clip(softplus(raw), 1e-8, 1e8) and ∂V_c/∂raw = sigmoid(raw) (zero where the clip is
+/// active) for each raw output, with the C library's rounding in vectorised passes (softplus as
+/// max(r, 0) + log1p(e^−|r|), sigmoid as 1/(1 + e^−r); see [`super::fdlibm`]).
+fn variances_and_slopes(raw: &[f32], var: &mut Vec<f32>, slope: &mut Vec<f32>) {
+    var.clear();
+    var.extend_from_slice(raw);
+    kernels::softplus_in_place(var);
+    slope.clear();
+    slope.extend(raw.iter().map(|r| -r));
+    kernels::exp_in_place(slope);
+    for (v, s) in var.iter_mut().zip(slope.iter_mut()) {
+        if *v <= VARIANCE_MIN {
+            (*v, *s) = (VARIANCE_MIN, 0.0);
+        } else if *v >= VARIANCE_MAX {
+            (*v, *s) = (VARIANCE_MAX, 0.0);
+        } else {
+            *s = 1.0 / (1.0 + *s);
+        }
     }
 }
 
@@ -221,7 +225,7 @@ impl GaussianSafetyCritic {
             obs_dim,
             act_dim,
             parallel: std::sync::Arc::new(Parallel::new(1)?),
-            scratch: Scratch::default(),
+            scratch: Box::default(),
         })
     }
 
@@ -276,15 +280,15 @@ impl GaussianSafetyCritic {
         if let Some(var_net) = &self.variance {
             s.var_target.resize(batch, 0.0);
             s.d_var.resize(batch, 0.0);
-            let raw = var_net.output();
-            let raw_next = var_net.target_output();
+            variances_and_slopes(var_net.output(), &mut s.var, &mut s.var_slope);
+            variances_and_slopes(var_net.target_output(), &mut s.var_next, &mut s.var_next_slope);
             for i in 0..batch {
                 let (c, mask) = (cost[i], 1.0 - terminated[i]);
-                let v_next = variance_and_slope(raw_next[i]).0;
+                let v_next = s.var_next[i];
                 // V_c^T = c² + (1 − d)(2γc·Q_c′ + γ²V_c′ + γ²Q_c′²) − Q_c(s, a)²  (paper Eq. 8)
                 let vt = c * c + mask * (2.0 * g * c * q_next[i] + g * g * v_next + g * g * q_next[i] * q_next[i])
                     - q[i] * q[i];
-                let (v, slope) = variance_and_slope(raw[i]);
+                let (v, slope) = (s.var[i], s.var_slope[i]);
                 losses.mean_variance += f64::from(v);
                 match self.variance_loss {
                     VarianceLoss::Wasserstein => {
@@ -317,16 +321,14 @@ impl GaussianSafetyCritic {
         std::iter::once(mean).chain(self.variance.as_mut().map(|v| (v, &s.d_var[..], "cost variance critic"))).collect()
     }
 
-    /// The batch mean of Γ = Q_c + k√V_c from the last online passes of both networks.
+    /// The batch mean of Γ = Q_c + k√V_c from the last online passes of both networks, with
+    /// V_c as the last [`Self::targets_and_loss_grads`] or [`Self::actor_grads`] computed it
+    /// from the variance network's last online pass (each computes it first thing).
     pub(crate) fn mean_risk(&self) -> f64 {
         let q = self.mean.output();
         let total: f64 = match &self.variance {
             None => q.iter().map(|v| f64::from(*v)).sum(),
-            Some(var_net) => q
-                .iter()
-                .zip(var_net.output())
-                .map(|(q, raw)| f64::from(q + self.coefficient * variance_and_slope(*raw).0.sqrt()))
-                .sum(),
+            Some(_) => q.iter().zip(&self.scratch.var).map(|(q, v)| f64::from(q + self.coefficient * v.sqrt())).sum(),
         };
         total / q.len().max(1) as f64
     }
@@ -340,11 +342,10 @@ impl GaussianSafetyCritic {
         s.actor_d_mean.resize(batch, weight);
         s.actor_d_var.clear();
         if let Some(var_net) = &self.variance {
+            variances_and_slopes(var_net.output(), &mut s.var, &mut s.var_slope);
             // ∂(k√V)/∂raw = k/(2√V)·∂V/∂raw
-            s.actor_d_var.extend(var_net.output().iter().map(|raw| {
-                let (v, slope) = variance_and_slope(*raw);
-                weight * self.coefficient * 0.5 / v.sqrt() * slope
-            }));
+            let k = self.coefficient;
+            s.actor_d_var.extend(s.var.iter().zip(&s.var_slope).map(|(v, slope)| weight * k * 0.5 / v.sqrt() * slope));
         }
         self.mean_risk()
     }
@@ -418,7 +419,11 @@ impl GaussianSafetyCritic {
         concat_rows(obs, self.obs_dim, act, self.act_dim, &mut x);
         let mean = self.mean.forward(&x, batch).to_vec();
         let var = match &mut self.variance {
-            Some(v) => v.forward(&x, batch).iter().map(|r| variance_and_slope(*r).0).collect(),
+            Some(v) => {
+                let (mut var, mut slope) = (Vec::new(), Vec::new());
+                variances_and_slopes(v.forward(&x, batch), &mut var, &mut slope);
+                var
+            }
             None => vec![0.0; batch],
         };
         self.scratch.x = x;

@@ -265,12 +265,11 @@ mod tests {
     /// a batch whose length is not a multiple of the vector width, with raw outputs far outside
     /// the log-std bounds.
     #[test]
-    fn sample_gives_the_bits_of_the_per_element_formula() {
+    fn sample_gives_the_bits_of_the_per_element_formula() -> Result<()> {
         use super::super::fdlibm::{expf, softplus, tanhf};
         for bounds in [LogStdBounds::Clip { min: -20.0, max: 2.0 }, LogStdBounds::Tanh { min: -5.0, max: 2.0 }] {
             let mut rng = Rng::seed_from(9);
-            let mut actor =
-                SquashedGaussianActor::new(3, 2, &[8], bounds, AdamConfig::with_lr(1e-3), &mut rng).unwrap();
+            let mut actor = SquashedGaussianActor::new(3, 2, &[8], bounds, AdamConfig::with_lr(1e-3), &mut rng)?;
             for p in actor.net.params_mut() {
                 *p *= 40.0;
             }
@@ -304,6 +303,7 @@ mod tests {
             }
             assert!(raw_range.0 < -20.0 && raw_range.1 > 2.0, "raw outputs {raw_range:?} should pass both bounds");
         }
+        Ok(())
     }
 
     /// The log-density against candle autograd of the textbook formula

@@ -167,31 +167,32 @@ struct Scratch {
     actor_d_var: Vec<f32>,
     x: Vec<f32>,
     x_next: Vec<f32>,
-    /// V_c and ∂V_c/∂raw at (s, a), and V_c′ (with its unused slope) at (s′, a′).
+    /// V_c and ∂V_c/∂raw at (s, a), and V_c′ at (s′, a′).
     var: Vec<f32>,
     var_slope: Vec<f32>,
     var_next: Vec<f32>,
-    var_next_slope: Vec<f32>,
 }
 
-/// V_c = clip(softplus(raw), 1e-8, 1e8) and ∂V_c/∂raw = sigmoid(raw) (zero where the clip is
-/// active) for each raw output, with the C library's rounding in vectorised passes (softplus as
-/// max(r, 0) + log1p(e^−|r|), sigmoid as 1/(1 + e^−r); see [`super::fdlibm`]).
-fn variances_and_slopes(raw: &[f32], var: &mut Vec<f32>, slope: &mut Vec<f32>) {
+/// V_c = clip(softplus(raw), 1e-8, 1e8) for each raw output, with the C library's rounding in a
+/// vectorised pass (softplus as max(r, 0) + log1p(e^−|r|); see [`super::fdlibm`]).
+fn variances(raw: &[f32], var: &mut Vec<f32>) {
     var.clear();
     var.extend_from_slice(raw);
     kernels::softplus_in_place(var);
+    for v in var.iter_mut() {
+        *v = v.clamp(VARIANCE_MIN, VARIANCE_MAX);
+    }
+}
+
+/// [`variances`] and ∂V_c/∂raw = sigmoid(raw) = 1/(1 + e^−raw), zero where the clip is active
+/// (where V_c sits on a bound).
+fn variances_and_slopes(raw: &[f32], var: &mut Vec<f32>, slope: &mut Vec<f32>) {
+    variances(raw, var);
     slope.clear();
     slope.extend(raw.iter().map(|r| -r));
     kernels::exp_in_place(slope);
-    for (v, s) in var.iter_mut().zip(slope.iter_mut()) {
-        if *v <= VARIANCE_MIN {
-            (*v, *s) = (VARIANCE_MIN, 0.0);
-        } else if *v >= VARIANCE_MAX {
-            (*v, *s) = (VARIANCE_MAX, 0.0);
-        } else {
-            *s = 1.0 / (1.0 + *s);
-        }
+    for (v, s) in var.iter().zip(slope.iter_mut()) {
+        *s = if *v == VARIANCE_MIN || *v == VARIANCE_MAX { 0.0 } else { 1.0 / (1.0 + *s) };
     }
 }
 
@@ -281,7 +282,7 @@ impl GaussianSafetyCritic {
             s.var_target.resize(batch, 0.0);
             s.d_var.resize(batch, 0.0);
             variances_and_slopes(var_net.output(), &mut s.var, &mut s.var_slope);
-            variances_and_slopes(var_net.target_output(), &mut s.var_next, &mut s.var_next_slope);
+            variances(var_net.target_output(), &mut s.var_next);
             for i in 0..batch {
                 let (c, mask) = (cost[i], 1.0 - terminated[i]);
                 let v_next = s.var_next[i];
@@ -420,8 +421,8 @@ impl GaussianSafetyCritic {
         let mean = self.mean.forward(&x, batch).to_vec();
         let var = match &mut self.variance {
             Some(v) => {
-                let (mut var, mut slope) = (Vec::new(), Vec::new());
-                variances_and_slopes(v.forward(&x, batch), &mut var, &mut slope);
+                let mut var = Vec::new();
+                variances(v.forward(&x, batch), &mut var);
                 var
             }
             None => vec![0.0; batch],

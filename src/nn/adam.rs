@@ -1,8 +1,8 @@
 //! Adam over a flat parameter buffer: one fused, allocation-free pass per step.
 //!
 //! candle-nn's `AdamW` runs about a dozen allocating tensor ops per parameter tensor and keeps
-//! its moments private (so they cannot be checkpointed); a fused loop over the flat buffer is
-//! ~25× faster (performance.md §3, §5.5) and its state is plain data ([`AdamState`]).
+//! its moments private (so they cannot be checkpointed); a fused loop over the flat buffer does
+//! none of that, and its state is plain data ([`AdamState`]).
 //!
 //! The update is PyTorch's `torch.optim.Adam` (and candle-nn `AdamW` with weight decay 0),
 //! Kingma & Ba (2015) Algorithm 1:

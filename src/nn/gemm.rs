@@ -8,6 +8,11 @@
 //! through candle's graph against 2.2 ms for its 14 GEMMs alone. Transposes are free: they are
 //! strides.
 //!
+//! [`gemm_then`] is a layer's product followed by its element-wise pass ([`Epilogue`]: bias and
+//! activation, or the activation's derivative). On AVX-512 CPUs it runs the shapes of an MLP
+//! layer on a row-blocked kernel of the crate's own that applies the pass to each tile in
+//! registers, with the gemm crate's bits; elsewhere it is the gemm crate and then the pass.
+//!
 //! A recorder can log every product (shape, transposes, lane and phase) so that a bench can
 //! replay exactly the same GEMMs alone: the "GEMM-only" reference of an update. Its state (the
 //! on/off switch, the phase counter, the log and each thread's lane) lives here; the scheduler
@@ -15,6 +20,8 @@
 //! and a [`GemmReplay`] runs on any [`Lanes`], so this module does not depend on the scheduler.
 
 use std::cell::Cell;
+#[cfg(target_arch = "x86_64")]
+mod rows;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, RwLock};
 
@@ -40,6 +47,9 @@ pub struct GemmCall {
     /// Addresses of the operands (A, B, C), so a replay can reproduce which products share a
     /// buffer (and so the update's cache behaviour), not just their shapes.
     pub buffers: [usize; 3],
+    /// The product ran on the crate's row-blocked kernel ([`gemm_then`]) rather than the `gemm`
+    /// crate's: a replay runs it there too (without the pass that followed each block).
+    pub row_blocked: bool,
 }
 
 impl GemmCall {
@@ -108,22 +118,18 @@ pub fn gemm(
     accumulate: bool,
 ) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
-    if recording() {
-        let call = GemmCall {
-            m,
-            n,
-            k,
-            a_trans,
-            b_trans,
-            accumulate,
-            lane: LANE.with(|l| l.get()),
-            phase: PHASE.load(Ordering::Relaxed),
-            buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
-        };
-        if let Ok(mut log) = RECORD.lock() {
-            log.push(call);
-        }
-    }
+    record(GemmCall {
+        m,
+        n,
+        k,
+        a_trans,
+        b_trans,
+        accumulate,
+        lane: 0,
+        phase: 0,
+        buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
+        row_blocked: false,
+    });
     if m == 0 || n == 0 {
         return;
     }
@@ -162,6 +168,113 @@ pub fn gemm(
             gemm::Parallelism::None,
         );
     }
+}
+
+/// Log `call` (with this thread's lane and the current phase) when the recorder is on.
+fn record(call: GemmCall) {
+    if recording() {
+        let call = GemmCall { lane: LANE.with(|l| l.get()), phase: PHASE.load(Ordering::Relaxed), ..call };
+        if let Ok(mut log) = RECORD.lock() {
+            log.push(call);
+        }
+    }
+}
+
+/// The element-wise pass that follows a layer's product C (m×n), element by element.
+#[derive(Clone, Copy, Debug)]
+pub enum Epilogue<'a> {
+    /// Nothing: C as computed.
+    None,
+    /// `c[i][j] += bias[j]` (a linear layer).
+    Bias(&'a [f32]),
+    /// `c[i][j] = max(0, c[i][j] + bias[j])`.
+    BiasRelu(&'a [f32]),
+    /// `c[i][j] = tanh(c[i][j] + bias[j])`.
+    BiasTanh(&'a [f32]),
+    /// `c[i][j] = if h[i][j] > 0 { c[i][j] } else { 0 }`: the ReLU's derivative through its
+    /// output `h` (m×n).
+    ReluMask(&'a [f32]),
+    /// `c[i][j] *= 1 − h[i][j]²`: the tanh's derivative through its output `h` (m×n).
+    TanhMask(&'a [f32]),
+}
+
+impl Epilogue<'_> {
+    /// Apply the pass to all of `c` (m×n with n the bias's length, or the first `c.len()`
+    /// elements of the mask), with the [`kernels`](super::kernels) passes.
+    pub fn apply(self, c: &mut [f32]) {
+        use super::{Activation, kernels};
+        match self {
+            Epilogue::None => {}
+            Epilogue::Bias(bias) => kernels::bias_activation(c, bias, None),
+            Epilogue::BiasRelu(bias) => kernels::bias_activation(c, bias, Some(Activation::Relu)),
+            Epilogue::BiasTanh(bias) => kernels::bias_activation(c, bias, Some(Activation::Tanh)),
+            Epilogue::ReluMask(h) => kernels::relu_mask(c, h),
+            Epilogue::TanhMask(h) => kernels::tanh_mask(c, h),
+        }
+    }
+
+    /// The length the pass reads from its slice for an m×n product.
+    fn needs(&self, m: usize, n: usize) -> usize {
+        match self {
+            Epilogue::None => 0,
+            Epilogue::Bias(_) | Epilogue::BiasRelu(_) | Epilogue::BiasTanh(_) => n,
+            Epilogue::ReluMask(_) | Epilogue::TanhMask(_) => m * n,
+        }
+    }
+
+    fn slice_len(&self) -> usize {
+        match self {
+            Epilogue::None => 0,
+            Epilogue::Bias(s)
+            | Epilogue::BiasRelu(s)
+            | Epilogue::BiasTanh(s)
+            | Epilogue::ReluMask(s)
+            | Epilogue::TanhMask(s) => s.len(),
+        }
+    }
+}
+
+/// C (m×n) = A·op(B), then `epilogue` on C: a layer's product and its element-wise pass.
+///
+/// Where the CPU has AVX-512F and the shape allows, the product runs on the crate's row-blocked
+/// kernel, which applies the bias, the ReLU and the ReLU mask to each tile in registers before
+/// storing it (and the tanh passes to each block of six rows right after); otherwise the `gemm`
+/// crate computes C and [`Epilogue::apply`] runs over it. Both compute every element by the same
+/// operations, so the result is the same bits either way (tested).
+///
+/// # Shapes
+/// `a` holds A as m×k row-major; `b` holds op(B) as k×n, or n×k when `b_trans`; `c` is m×n
+/// row-major; a bias has n elements (exactly) and a mask m·n. Lengths are checked (a mismatch is
+/// an internal bug and panics before any unsafe access).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bool, c: &mut [f32], epilogue: Epilogue) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
+    let bias = matches!(epilogue, Epilogue::Bias(_) | Epilogue::BiasRelu(_) | Epilogue::BiasTanh(_));
+    let len = epilogue.slice_len();
+    assert!(
+        if bias { len == n } else { len >= epilogue.needs(m, n) },
+        "gemm_then: the epilogue's slice has {len} elements for a {m}x{n} product"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if rows::usable(m, n, k, b_trans) {
+        record(GemmCall {
+            m,
+            n,
+            k,
+            a_trans: false,
+            b_trans,
+            accumulate: false,
+            lane: 0,
+            phase: 0,
+            buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
+            row_blocked: true,
+        });
+        // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
+        unsafe { rows::product(m, n, k, a, b, b_trans, c, epilogue) };
+        return;
+    }
+    gemm(m, n, k, a, false, b, b_trans, c, false);
+    epilogue.apply(&mut c[..m * n]);
 }
 
 /// Two lanes on which a [`GemmReplay`] runs its phases, as the update ran them: implemented by
@@ -266,7 +379,11 @@ fn run_calls(calls: &[BufferedCall], buffers: &[RwLock<Vec<f32>>]) {
         let (Ok(a), Ok(b), Ok(mut c)) = (buffers[*a].read(), buffers[*b].read(), buffers[*c].write()) else {
             continue;
         };
-        gemm(g.m, g.n, g.k, &a, g.a_trans, &b, g.b_trans, &mut c, g.accumulate);
+        if g.row_blocked {
+            gemm_then(g.m, g.n, g.k, &a, &b, g.b_trans, &mut c, Epilogue::None);
+        } else {
+            gemm(g.m, g.n, g.k, &a, g.a_trans, &b, g.b_trans, &mut c, g.accumulate);
+        }
     }
 }
 
@@ -295,6 +412,38 @@ mod tests {
         for (m, n, k) in [(5, 3, 4), (37, 2, 19), (9, 33, 3), (20, 24, 30), (1, 12, 17)] {
             check_shape(m, n, k);
         }
+    }
+
+    #[test]
+    fn gemm_then_is_the_product_then_the_pass_on_every_shape() {
+        // Shapes the row-blocked kernel takes (where the CPU has AVX-512F) and shapes it leaves
+        // to the gemm crate: k ≤ 2, one column, few outputs, a transposed B with 2k > m.
+        for (m, n, k) in [(256, 64, 64), (256, 64, 2), (256, 1, 64), (8, 8, 8), (64, 64, 64), (256, 4, 7)] {
+            let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.61).cos()).collect();
+            let bias: Vec<f32> = (0..n).map(|j| (j as f32 * 0.11).sin()).collect();
+            let h: Vec<f32> = (0..m * n).map(|i| (i as f32 * 0.23).sin()).collect();
+            for b_trans in [false, true] {
+                for epilogue in [Epilogue::BiasRelu(&bias), Epilogue::ReluMask(&h), Epilogue::BiasTanh(&bias)] {
+                    let mut want = vec![0.0; m * n];
+                    gemm(m, n, k, &a, false, &b, b_trans, &mut want, false);
+                    epilogue.apply(&mut want);
+                    let mut c = vec![f32::NAN; m * n];
+                    gemm_then(m, n, k, &a, &b, b_trans, &mut c, epilogue);
+                    assert!(
+                        c.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()),
+                        "{m}x{n}x{k} b_trans={b_trans}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "the epilogue's slice has 3 elements for a 4x5 product")]
+    fn a_bias_of_the_wrong_length_is_refused() {
+        let mut c = vec![0.0; 20];
+        gemm_then(4, 5, 3, &[0.0; 12], &[0.0; 15], false, &mut c, Epilogue::Bias(&[0.0; 3]));
     }
 
     fn check_shape(m: usize, n: usize, k: usize) {

@@ -8,14 +8,15 @@
 //! The forward pass stores the post-activations on a [`Tape`]; [`Mlp::backward`] computes
 //! the parameter gradient and/or the input gradient from it. Biases are added in the same pass
 //! as the activation, bias gradients are column sums in one pass (not a strided reduction), and
-//! the ReLU derivative is a mask applied in place (performance.md §5.3–5.4).
+//! the ReLU derivative is a mask applied in place. Where the CPU allows, both are applied by the
+//! layer's product to each tile before it is stored ([`super::gemm::gemm_then`]).
 //!
 //! [`Mlp::forward_tensor`] runs the same network as a candle graph, differentiable with
 //! respect to its input (for users who need `∂/∂x` in candle, such as an actor loss written in
 //! candle).
 
 use super::Parallel;
-use super::gemm::gemm;
+use super::gemm::{Epilogue, gemm, gemm_then};
 use super::kernels;
 use crate::{Error, Result};
 use candle_core::{Device, Tensor};
@@ -232,9 +233,12 @@ impl Mlp {
             out.resize(batch * layer.output, 0.0);
             let w = &self.params[layer.weight..layer.bias];
             let b = &self.params[layer.bias..layer.bias + layer.output];
-            gemm(batch, layer.output, layer.input, input, false, w, true, out, false);
-            let activation = (l < n_hidden).then_some(self.spec.activation);
-            kernels::bias_activation(out, b, activation);
+            let epilogue = match (l < n_hidden).then_some(self.spec.activation) {
+                None => Epilogue::Bias(b),
+                Some(Activation::Relu) => Epilogue::BiasRelu(b),
+                Some(Activation::Tanh) => Epilogue::BiasTanh(b),
+            };
+            gemm_then(batch, layer.output, layer.input, input, w, true, out, epilogue);
         }
         &tape.output
     }
@@ -335,11 +339,11 @@ impl Mlp {
             let h = &hidden[l - 1];
             let hidden_grad = |next: &mut Vec<f32>| {
                 next.resize(batch * layer.input, 0.0);
-                gemm(batch, layer.input, layer.output, dz, false, w, false, next, false);
-                match activation {
-                    Activation::Relu => kernels::relu_mask(next, h),
-                    Activation::Tanh => kernels::tanh_mask(next, h),
-                }
+                let epilogue = match activation {
+                    Activation::Relu => Epilogue::ReluMask(h),
+                    Activation::Tanh => Epilogue::TanhMask(h),
+                };
+                gemm_then(batch, layer.input, layer.output, dz, w, false, next, epilogue);
             };
             match (grads.as_deref_mut(), parallel) {
                 (Some(g), Some(p)) => {

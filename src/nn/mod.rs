@@ -11,7 +11,7 @@
 //! | [`polyak()`] | target-network averaging |
 //! | [`Parallel`] | two lanes for independent networks; flush-to-zero for training threads |
 //! | [`fdlibm`] | the actor's `tanhf`, `expf`, `log1pf` without branches (they vectorise), bit for bit the C library's |
-//! | [`gemm`] | candle's GEMM kernel called directly, with a recorder for GEMM-only references |
+//! | [`gemm`] | candle's GEMM kernel called directly, a row-blocked AVX-512 kernel that applies a layer's bias, ReLU or ReLU mask in registers (same bits), and a recorder for GEMM-only references |
 //!
 //! ## Why the hot path does not build a candle graph
 //! The networks here are small (256×256) and the batches short (256 rows), so a candle graph

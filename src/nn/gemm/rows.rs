@@ -294,34 +294,10 @@ mod tests {
             .collect()
     }
 
-    /// The gemm crate's product, as `super::gemm` calls it.
+    /// The gemm crate's product (through the crate's plain wrapper, which never takes this kernel).
     fn crate_product(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bool) -> Vec<f32> {
         let mut c = vec![f32::NAN; m * n];
-        let (b_cs, b_rs) = if b_trans { (k as isize, 1) } else { (1, n as isize) };
-        // SAFETY: the buffers hold m·k, k·n and m·n elements, addressed row-major.
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                c.as_mut_ptr(),
-                1,
-                n as isize,
-                false,
-                a.as_ptr(),
-                1,
-                k as isize,
-                b.as_ptr(),
-                b_cs,
-                b_rs,
-                1.0f32,
-                1.0f32,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            )
-        };
+        super::super::gemm(m, n, k, a, false, b, b_trans, &mut c, false);
         c
     }
 

@@ -213,23 +213,24 @@ impl Epilogue<'_> {
         }
     }
 
-    /// The length the pass reads from its slice for an m×n product.
-    fn needs(&self, m: usize, n: usize) -> usize {
+    /// The bias or mask the pass reads (empty for [`Epilogue::None`]).
+    fn slice(&self) -> &[f32] {
         match self {
-            Epilogue::None => 0,
-            Epilogue::Bias(_) | Epilogue::BiasRelu(_) | Epilogue::BiasTanh(_) => n,
-            Epilogue::ReluMask(_) | Epilogue::TanhMask(_) => m * n,
-        }
-    }
-
-    fn slice_len(&self) -> usize {
-        match self {
-            Epilogue::None => 0,
+            Epilogue::None => &[],
             Epilogue::Bias(s)
             | Epilogue::BiasRelu(s)
             | Epilogue::BiasTanh(s)
             | Epilogue::ReluMask(s)
-            | Epilogue::TanhMask(s) => s.len(),
+            | Epilogue::TanhMask(s) => s,
+        }
+    }
+
+    /// Whether the slice fits an m×n product: a bias of exactly n elements, a mask of m·n or more.
+    fn fits(&self, m: usize, n: usize) -> bool {
+        match self {
+            Epilogue::None => true,
+            Epilogue::Bias(s) | Epilogue::BiasRelu(s) | Epilogue::BiasTanh(s) => s.len() == n,
+            Epilogue::ReluMask(s) | Epilogue::TanhMask(s) => s.len() >= m * n,
         }
     }
 }
@@ -249,11 +250,10 @@ impl Epilogue<'_> {
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bool, c: &mut [f32], epilogue: Epilogue) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
-    let bias = matches!(epilogue, Epilogue::Bias(_) | Epilogue::BiasRelu(_) | Epilogue::BiasTanh(_));
-    let len = epilogue.slice_len();
     assert!(
-        if bias { len == n } else { len >= epilogue.needs(m, n) },
-        "gemm_then: the epilogue's slice has {len} elements for a {m}x{n} product"
+        epilogue.fits(m, n),
+        "gemm_then: the epilogue's slice has {} elements for a {m}x{n} product",
+        epilogue.slice().len()
     );
     #[cfg(target_arch = "x86_64")]
     if rows::usable(m, n, k, b_trans) {

@@ -85,11 +85,16 @@ pub(super) unsafe fn product(
     }
     PACKED.with(|packed| {
         let mut packed = packed.borrow_mut();
-        packed.resize(k * n, 0.0);
+        // Grow only: layers of different shapes take turns here, and every element used is
+        // written by the transpose.
+        if packed.len() < k * n {
+            packed.resize(k * n, 0.0);
+        }
+        let packed = &mut packed[..k * n];
         // SAFETY: the caller's contract; `packed` holds k·n elements.
         unsafe {
-            transpose(&b[..n * k], n, k, &mut packed);
-            blocks(m, n, k, a, &packed, c, epilogue);
+            transpose(&b[..n * k], n, k, packed);
+            blocks(m, n, k, a, packed, c, epilogue);
         }
     });
 }

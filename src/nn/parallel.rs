@@ -5,14 +5,15 @@
 //! (two 4→256→256→1 MLPs, batch 256) *slower*, 10.6 ms against 7.5 ms on one thread, its
 //! spinning element-wise worker pool fighting gemm's rayon threads for the cores. They gain a
 //! lot from running *independent networks* side by side: the two Q networks of SAC, the two
-//! halves of the safety critic. [`Parallel::join`] runs two closures on the two lanes of a small
-//! dedicated rayon pool; every network is touched by exactly one lane, so results are
+//! halves of the safety critic. [`Parallel::join`] runs two closures on two lanes, the calling
+//! thread and one worker thread; every network is touched by exactly one lane, so results are
 //! bit-identical whatever the thread count.
 //!
 //! Denormals: Adam moments of dead ReLU units decay into the subnormal range, which makes
 //! arithmetic on them ~80× slower (measured: a plain Adam loop over 134k parameters took 66 µs
-//! on ordinary values and 5.1 ms with g² ≈ 1e-40). The pool's threads run with flush-to-zero and
-//! denormals-are-zero set; call [`flush_denormals`] on any other thread that trains (the
+//! on ordinary values and 5.1 ms with g² ≈ 1e-40). With two threads, the worker runs with
+//! flush-to-zero and denormals-are-zero set, and [`Parallel::install`] sets them on the calling
+//! thread while an update runs; call [`flush_denormals`] on any other thread that trains (the
 //! training loop does it for its own thread).
 //!
 //! [`Parallel::join`] also tells the GEMM recorder of [`super::gemm`] which lane and phase each
@@ -52,9 +53,19 @@ pub fn denormals_flushed() -> bool {
     }
 }
 
-/// A pool of one or two lanes on which independent networks update side by side.
+/// One or two lanes on which independent networks update side by side.
+///
+/// With two threads, lane 0 is the calling thread and lane 1 a dedicated worker thread that the
+/// lanes own. A [`Parallel::join`] hands the worker its closure through one atomic slot and runs
+/// the other closure itself; the worker spins for a while after each job before it parks, so
+/// the next join of the same update finds it awake. A rayon pool, which this replaces, puts an
+/// idle worker to sleep after 33 `sched_yield`s (rayon-core 1.13, `sleep/mod.rs`), and an
+/// update's serial steps between its joins (the actor's sampling, the losses) are longer than
+/// that: a join then paid a futex wake-up, and the `install` of each update two more. In a
+/// `perf` profile of the 2-thread SAC update at the main job's shapes, the scheduler, the yields
+/// and the futex waits and wake-ups took about a quarter of the samples.
 pub struct Parallel {
-    pool: Option<rayon::ThreadPool>,
+    worker: Option<Worker>,
     threads: usize,
 }
 
@@ -65,24 +76,18 @@ impl std::fmt::Debug for Parallel {
 }
 
 impl Parallel {
-    /// `threads` = 1 runs everything on the calling thread; 2 uses a dedicated two-thread pool
-    /// with flush-to-zero set. More threads are accepted but only two lanes are used.
+    /// `threads` = 1 runs everything on the calling thread; 2 adds one worker thread, with
+    /// flush-to-zero set, for lane 1. More threads are accepted but only two lanes are used.
     pub fn new(threads: usize) -> Result<Self> {
         if threads == 0 {
             return Err(Error::InvalidConfig("threads is 0; it must be at least 1".into()));
         }
-        let pool = if threads > 1 {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads.min(2))
-                .thread_name(|i| format!("tailsafe-lane-{i}"))
-                .start_handler(|_| flush_denormals())
-                .build()
-                .map_err(|e| Error::InvalidConfig(format!("could not start {threads} training threads: {e}")))?;
-            Some(pool)
+        let worker = if threads > 1 {
+            Some(Worker::start().map_err(|e| Error::InvalidConfig(format!("could not start {threads} training threads: {e}")))?)
         } else {
             None
         };
-        Ok(Self { pool, threads })
+        Ok(Self { worker, threads })
     }
 
     /// The number of threads asked for.
@@ -90,35 +95,32 @@ impl Parallel {
         self.threads
     }
 
-    /// Run `f` inside the pool, so that the [`Parallel::join`]s it makes are cheap. Wrap a whole
-    /// update in one `install`.
+    /// Run `f` with the lanes' floating-point settings: with two threads, flush-to-zero and
+    /// denormals-are-zero on the calling thread (lane 0) while `f` runs, restored after it. Wrap a
+    /// whole update in one `install`; with one thread it only calls `f`.
     pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
-        match &self.pool {
-            Some(pool) => pool.install(|| {
-                flush_denormals();
+        match &self.worker {
+            Some(_) => {
+                let _flush = FlushWhile::start();
                 f()
-            }),
+            }
             None => f(),
         }
     }
 
-    /// Run `a` on lane 0 and `b` on lane 1, in parallel when the pool has two threads.
+    /// Run `a` on lane 0 and `b` on lane 1, in parallel when there are two threads.
+    ///
+    /// A join made while the worker is busy (a join inside one of the closures, or one from
+    /// another thread that shares these lanes) runs both closures on the calling thread, `a`
+    /// first, as one thread does. A panic in either closure resumes on the caller once both have
+    /// finished.
     pub fn join<RA: Send, RB: Send>(&self, a: impl FnOnce() -> RA + Send, b: impl FnOnce() -> RB + Send) -> (RA, RB) {
         let recording = recorder::recording();
         if recording {
             recorder::next_phase();
         }
-        let out = match &self.pool {
-            Some(_) => rayon::join(
-                || {
-                    recorder::set_lane(0);
-                    a()
-                },
-                || {
-                    recorder::set_lane(1);
-                    b()
-                },
-            ),
+        let out = match self.worker.as_ref().filter(|w| w.claim()) {
+            Some(worker) => worker.join(a, b),
             None => {
                 recorder::set_lane(0);
                 let ra = a();
@@ -132,6 +134,211 @@ impl Parallel {
             recorder::next_phase();
         }
         out
+    }
+}
+
+/// Flush-to-zero on the calling thread until dropped, then the thread's previous MXCSR.
+struct FlushWhile {
+    #[cfg(target_arch = "x86_64")]
+    saved: u32,
+}
+
+impl FlushWhile {
+    fn start() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let mut saved: u32 = 0;
+            // SAFETY: stores the calling thread's MXCSR into a local.
+            unsafe { core::arch::asm!("stmxcsr [{}]", in(reg) &mut saved, options(nostack)) };
+            flush_denormals();
+            Self { saved }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            Self {}
+        }
+    }
+}
+
+impl Drop for FlushWhile {
+    fn drop(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: loads a value read from this thread's MXCSR by `start`, so it is valid.
+        unsafe {
+            core::arch::asm!("ldmxcsr [{}]", in(reg) &self.saved, options(nostack, readonly));
+        }
+    }
+}
+
+/// How a waiting thread holds its core: it spins (the `pause` instruction) for `SPIN`, then
+/// yields the core between checks until `SPIN + YIELD`, then goes idle (the worker parks; a
+/// caller keeps yielding). Spinning spans the serial steps between the joins of one update (tens
+/// of microseconds at the main job's shapes); yielding lets a thread that shares the core run,
+/// should the machine have fewer cores than lanes; and a worker that is not needed gives its core
+/// back within a fraction of a millisecond, far below a scheduler tick.
+const SPIN: std::time::Duration = std::time::Duration::from_micros(50);
+/// See [`SPIN`].
+const YIELD: std::time::Duration = std::time::Duration::from_micros(150);
+
+/// Wait until `ready` returns a value: spin, then yield, then call `idle` between checks (see
+/// [`SPIN`]).
+fn wait_for<T>(ready: impl Fn() -> Option<T>, idle: impl Fn()) -> T {
+    let start = std::time::Instant::now();
+    let (mut checks, mut waited) = (0u32, std::time::Duration::ZERO);
+    loop {
+        if let Some(value) = ready() {
+            return value;
+        }
+        checks = checks.wrapping_add(1);
+        if waited < SPIN {
+            // The clock is read every 64 checks while spinning.
+            if checks % 64 == 0 {
+                waited = start.elapsed();
+            }
+            std::hint::spin_loop();
+        } else {
+            waited = start.elapsed();
+            if waited < SPIN + YIELD {
+                std::thread::yield_now();
+            } else {
+                idle();
+            }
+        }
+    }
+}
+
+/// The slot's states.
+const IDLE: u8 = 0;
+const POSTED: u8 = 1;
+const DONE: u8 = 2;
+const EXIT: u8 = 3;
+
+/// A type-erased job: the function that runs the closure behind the pointer.
+#[derive(Clone, Copy)]
+struct Job {
+    run: unsafe fn(*mut ()),
+    data: *mut (),
+}
+
+/// What the caller and the worker share: the slot's state, the job, and who holds the worker.
+struct Slot {
+    state: std::sync::atomic::AtomicU8,
+    busy: std::sync::atomic::AtomicBool,
+    job: std::cell::UnsafeCell<Option<Job>>,
+}
+
+// SAFETY: `job` is written only by the caller that holds `busy` while the state is IDLE, and read
+// only by the worker after it has seen POSTED (Release/Acquire on `state`); the pointer in it is
+// used only before the worker stores DONE, while the caller waits for that store.
+unsafe impl Sync for Slot {}
+// SAFETY: as above; the raw pointer is only dereferenced under that protocol.
+unsafe impl Send for Slot {}
+
+/// Lane 1's thread.
+struct Worker {
+    slot: std::sync::Arc<Slot>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// A closure and its result, on the caller's stack while the worker runs it.
+struct Pending<F, R> {
+    f: Option<F>,
+    out: Option<std::thread::Result<R>>,
+}
+
+/// Run the closure of a [`Pending`] and store its result (or its panic).
+///
+/// # Safety
+/// `data` points to a live `Pending<F, R>` that nothing else touches until this returns.
+unsafe fn run_pending<F: FnOnce() -> R, R>(data: *mut ()) {
+    // SAFETY: the caller's contract.
+    let pending = unsafe { &mut *data.cast::<Pending<F, R>>() };
+    if let Some(f) = pending.f.take() {
+        pending.out = Some(std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)));
+    }
+}
+
+impl Worker {
+    fn start() -> std::io::Result<Self> {
+        use std::sync::atomic::{AtomicBool, AtomicU8};
+        let slot = std::sync::Arc::new(Slot {
+            state: AtomicU8::new(IDLE),
+            busy: AtomicBool::new(false),
+            job: std::cell::UnsafeCell::new(None),
+        });
+        let shared = std::sync::Arc::clone(&slot);
+        let thread = std::thread::Builder::new().name("tailsafe-lane-1".into()).spawn(move || serve(&shared))?;
+        Ok(Self { slot, thread: Some(thread) })
+    }
+
+    /// Take the worker for one join; false if another join holds it.
+    fn claim(&self) -> bool {
+        use std::sync::atomic::Ordering;
+        self.slot.busy.compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed).is_ok()
+    }
+
+    /// Run `b` on the worker and `a` here; the worker must have been claimed.
+    fn join<RA, RB: Send, B: FnOnce() -> RB + Send>(&self, a: impl FnOnce() -> RA, b: B) -> (RA, RB) {
+        use std::sync::atomic::Ordering;
+        let mut pending = Pending { f: Some(b), out: None };
+        let job = Job { run: run_pending::<B, RB>, data: (&raw mut pending).cast() };
+        // SAFETY: this caller holds `busy` and the state is IDLE, so the worker does not read the
+        // slot until the POSTED store below.
+        unsafe { *self.slot.job.get() = Some(job) };
+        self.slot.state.store(POSTED, Ordering::Release);
+        if let Some(thread) = &self.thread {
+            thread.thread().unpark();
+        }
+        recorder::set_lane(0);
+        let ra = std::panic::catch_unwind(std::panic::AssertUnwindSafe(a));
+        // Wait for the worker before anything leaves this frame: `pending` lives here.
+        wait_for(|| (self.slot.state.load(Ordering::Acquire) == DONE).then_some(()), std::thread::yield_now);
+        self.slot.state.store(IDLE, Ordering::Relaxed);
+        self.slot.busy.store(false, Ordering::Release);
+        let rb = pending.out.take();
+        match (ra, rb) {
+            (Ok(ra), Some(Ok(rb))) => (ra, rb),
+            (Err(panic), _) | (_, Some(Err(panic))) => std::panic::resume_unwind(panic),
+            // The worker always stores a result before DONE.
+            (Ok(_), None) => std::panic::resume_unwind(Box::new("lane 1 finished without a result")),
+        }
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        use std::sync::atomic::Ordering;
+        // No join is in flight: joins borrow the lanes.
+        self.slot.state.store(EXIT, Ordering::Release);
+        if let Some(thread) = self.thread.take() {
+            thread.thread().unpark();
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The worker's loop: wait for a job (see [`SPIN`]; parked once idle), run it on lane 1, store
+/// DONE; return on EXIT.
+fn serve(slot: &Slot) {
+    use std::sync::atomic::Ordering;
+    flush_denormals();
+    recorder::set_lane(1);
+    loop {
+        let posted = |state: u8| (state == POSTED || state == EXIT).then_some(state);
+        // Parked, it is woken by the unpark that follows every POSTED and EXIT store (a token
+        // left by an earlier unpark returns at once; the loop checks again either way).
+        let state = wait_for(|| posted(slot.state.load(Ordering::Acquire)), std::thread::park);
+        if state == EXIT {
+            return;
+        }
+        // SAFETY: POSTED was stored (Release) after the job; the caller waits for DONE before
+        // it touches the slot or the job's data again.
+        if let Some(job) = unsafe { *slot.job.get() } {
+            recorder::set_lane(1);
+            // SAFETY: `job.data` is the caller's live `Pending` of the type `job.run` expects.
+            unsafe { (job.run)(job.data) };
+        }
+        slot.state.store(DONE, Ordering::Release);
     }
 }
 
@@ -211,7 +418,7 @@ mod tests {
     }
 
     #[test]
-    fn join_runs_a_on_lane_0_and_b_on_lane_1_with_flush_to_zero_only_in_the_pool() {
+    fn join_runs_a_on_lane_0_and_b_on_lane_1_with_flush_to_zero_only_in_the_lanes() {
         // Σ i² and Σ i for i < 100, exact in f32 (every partial sum is an integer below 2^24).
         let (sum_sq, sum) = (328_350.0f32, 4_950.0f32);
         let ftz = cfg!(target_arch = "x86_64");
@@ -220,15 +427,69 @@ mod tests {
         for (threads, a, b, lanes) in [(1, &a1, &b1, &lanes1), (2, &a2, &b2, &lanes2)] {
             assert_eq!((a.3, b.3), (sum_sq, sum), "{threads} threads: lane results");
             assert_eq!(lanes, &[0, 1], "{threads} threads: recorded lanes");
+            // Lane 0 is the caller (an unnamed test thread); lane 1 is the worker with two threads.
+            assert_eq!(a.0, None, "{threads} threads: lane 0 ran on {:?}", a.0);
+            let worker = b.0.as_deref() == Some("tailsafe-lane-1");
+            assert_eq!(worker, threads == 2, "{threads} threads: lane 1 ran on {:?}", b.0);
             for (name, flushed, subnormal, _) in [a, b] {
-                let pooled = name.as_deref().is_some_and(|n| n.starts_with("tailsafe-lane-"));
-                assert_eq!(pooled, threads == 2, "{threads} threads: ran on {name:?}");
-                // One thread runs the lanes on the caller, whose denormals were kept; the pool's
-                // threads flush them.
+                // One thread runs the lanes on the caller, whose denormals were kept; with two,
+                // both lanes flush them (the caller inside `install`).
                 assert_eq!(*flushed, ftz && threads == 2, "{threads} threads: flush-to-zero on {name:?}");
                 assert_eq!(*subnormal, !(ftz && threads == 2), "{threads} threads: subnormal product on {name:?}");
             }
         }
+    }
+
+    #[test]
+    fn install_restores_the_callers_denormals() {
+        let handle = std::thread::spawn(|| {
+            keep_denormals();
+            let p = Parallel::new(2).expect("lanes");
+            let inside = p.install(denormals_flushed);
+            (inside, denormals_flushed())
+        });
+        let (inside, after) = handle.join().expect("thread");
+        assert_eq!(inside, cfg!(target_arch = "x86_64"), "flush-to-zero inside install");
+        assert!(!after, "the caller's MXCSR after install");
+    }
+
+    #[test]
+    fn nested_and_repeated_joins_give_each_closure_its_result() {
+        for threads in [1, 2] {
+            let p = Parallel::new(threads).expect("lanes");
+            for round in 0..2000u64 {
+                // A join inside a lane runs both of its closures on that lane's thread.
+                let ((x, y), (z, w)) = p.install(|| {
+                    p.join(|| p.join(|| round, || round + 1), || p.join(|| round * 2, || round * 3))
+                });
+                assert_eq!((x, y, z, w), (round, round + 1, round * 2, round * 3), "{threads} threads, round {round}");
+            }
+        }
+    }
+
+    #[test]
+    fn joins_from_two_threads_on_shared_lanes_both_complete() {
+        let p = std::sync::Arc::new(Parallel::new(2).expect("lanes"));
+        let callers: Vec<_> = (0..2u64)
+            .map(|t| {
+                let p = std::sync::Arc::clone(&p);
+                std::thread::spawn(move || (0..2000u64).map(|i| p.join(|| i + t, || i * t)).map(|(a, b)| a + b).sum::<u64>())
+            })
+            .collect();
+        let sums: Vec<u64> = callers.into_iter().map(|h| h.join().expect("caller")).collect();
+        let want = |t: u64| (0..2000u64).map(|i| i + t + i * t).sum::<u64>();
+        assert_eq!(sums, vec![want(0), want(1)]);
+    }
+
+    #[test]
+    fn a_panic_on_either_lane_reaches_the_caller_and_the_lanes_still_work() {
+        let p = Parallel::new(2).expect("lanes");
+        let on_worker = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| p.join(|| 1, || -> u32 { panic!("lane 1 failed") })));
+        let message = on_worker.expect_err("lane 1's panic").downcast::<&str>().map(|m| *m);
+        assert_eq!(message.ok(), Some("lane 1 failed"));
+        let on_caller = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| p.join(|| -> u32 { panic!("lane 0 failed") }, || 2)));
+        assert!(on_caller.is_err());
+        assert_eq!(p.join(|| 3, || 4), (3, 4));
     }
 
     #[test]

@@ -58,7 +58,9 @@ pub fn denormals_flushed() -> bool {
 /// With two threads, lane 0 is the calling thread and lane 1 a dedicated worker thread that the
 /// lanes own. A [`Parallel::join`] hands the worker its closure through one atomic slot and runs
 /// the other closure itself; the worker spins for a while after each job before it parks, so
-/// the next join of the same update finds it awake. A rayon pool, which this replaces, puts an
+/// the next join of the same update finds it awake. If the worker has not started its closure
+/// when the caller's is done (it was parked, or its core was busy), the caller takes it back and
+/// runs it, as a work-stealing join does, so a join never waits for a thread that is not running. A rayon pool, which this replaces, puts an
 /// idle worker to sleep after 33 `sched_yield`s (rayon-core 1.13, `sleep/mod.rs`), and an
 /// update's serial steps between its joins (the actor's sampling, the losses) are longer than
 /// that: a join then paid a futex wake-up, and the `install` of each update two more. In a
@@ -210,8 +212,9 @@ fn wait_for<T>(ready: impl Fn() -> Option<T>, idle: impl Fn()) -> T {
 /// The slot's states.
 const IDLE: u8 = 0;
 const POSTED: u8 = 1;
-const DONE: u8 = 2;
-const EXIT: u8 = 3;
+const RUNNING: u8 = 2;
+const DONE: u8 = 3;
+const EXIT: u8 = 4;
 
 /// A type-erased job: the function that runs the closure behind the pointer.
 #[derive(Clone, Copy)]
@@ -228,8 +231,10 @@ struct Slot {
 }
 
 // SAFETY: `job` is written only by the caller that holds `busy` while the state is IDLE, and read
-// only by the worker after it has seen POSTED (Release/Acquire on `state`); the pointer in it is
-// used only before the worker stores DONE, while the caller waits for that store.
+// only by the worker after it has moved the state from POSTED to RUNNING (Release/Acquire on
+// `state`); the pointer in it is used only before the worker stores DONE, while the caller waits
+// for that store. A caller that takes the job back (POSTED to IDLE) runs it itself, and the
+// worker then never reads it.
 unsafe impl Sync for Slot {}
 // SAFETY: as above; the raw pointer is only dereferenced under that protocol.
 unsafe impl Send for Slot {}
@@ -291,15 +296,26 @@ impl Worker {
         }
         recorder::set_lane(0);
         let ra = std::panic::catch_unwind(std::panic::AssertUnwindSafe(a));
-        // Wait for the worker before anything leaves this frame: `pending` lives here.
-        wait_for(|| (self.slot.state.load(Ordering::Acquire) == DONE).then_some(()), std::thread::yield_now);
-        self.slot.state.store(IDLE, Ordering::Relaxed);
+        // A worker that has not started `b` (parked, or its core taken by another thread) loses
+        // it to this thread, as a work-stealing join would: the join never waits for a thread
+        // that is not running.
+        let taken_back = self.slot.state.compare_exchange(POSTED, IDLE, Ordering::Acquire, Ordering::Acquire).is_ok();
+        if taken_back && ra.is_ok() {
+            recorder::set_lane(1);
+            // SAFETY: `pending` is this frame's, of the type `job.run` expects, and the worker
+            // no longer reads the job.
+            unsafe { (job.run)(job.data) };
+        } else {
+            // Wait for the worker before anything leaves this frame: `pending` lives here.
+            wait_for(|| (self.slot.state.load(Ordering::Acquire) == DONE).then_some(()), std::thread::yield_now);
+            self.slot.state.store(IDLE, Ordering::Relaxed);
+        }
         self.slot.busy.store(false, Ordering::Release);
         let rb = pending.out.take();
         match (ra, rb) {
             (Ok(ra), Some(Ok(rb))) => (ra, rb),
             (Err(panic), _) | (_, Some(Err(panic))) => std::panic::resume_unwind(panic),
-            // The worker always stores a result before DONE.
+            // Lane 1 stores a result before DONE, and a job taken back runs unless `a` panicked.
             (Ok(_), None) => std::panic::resume_unwind(Box::new("lane 1 finished without a result")),
         }
     }
@@ -318,7 +334,7 @@ impl Drop for Worker {
 }
 
 /// The worker's loop: wait for a job (see [`SPIN`]; parked once idle), run it on lane 1, store
-/// DONE; return on EXIT.
+/// DONE; return on EXIT. A job its caller took back before the worker started it is skipped.
 fn serve(slot: &Slot) {
     use std::sync::atomic::Ordering;
     flush_denormals();
@@ -331,8 +347,11 @@ fn serve(slot: &Slot) {
         if state == EXIT {
             return;
         }
-        // SAFETY: POSTED was stored (Release) after the job; the caller waits for DONE before
-        // it touches the slot or the job's data again.
+        if slot.state.compare_exchange(POSTED, RUNNING, Ordering::Acquire, Ordering::Relaxed).is_err() {
+            continue; // taken back by the caller
+        }
+        // SAFETY: POSTED was stored (Release) after the job, and this thread now holds it
+        // (RUNNING); the caller waits for DONE before it touches the slot or the job's data.
         if let Some(job) = unsafe { *slot.job.get() } {
             recorder::set_lane(1);
             // SAFETY: `job.data` is the caller's live `Pending` of the type `job.run` expects.
@@ -392,6 +411,8 @@ mod tests {
 
     /// On a fresh thread with denormals kept, join two lanes that each run a 1×1×100 product
     /// through the recorded GEMM; return what each lane saw and the recorded lane of each product.
+    /// With two threads lane 0 then waits until lane 1 has started, so that lane 1 runs on the
+    /// worker (otherwise the caller may take it back and run it itself).
     fn run_lanes(threads: usize) -> (LaneView, LaneView, Vec<usize>) {
         let handle = std::thread::spawn(move || {
             keep_denormals();
@@ -399,16 +420,29 @@ mod tests {
             let ones = vec![1.0f32; 100];
             let (mut c0, mut c1) = ([0.0f32; 1], [0.0f32; 1]);
             let p = Parallel::new(threads).expect("pool");
+            let started = std::sync::atomic::AtomicBool::new(false);
             let lane = |b: &[f32], c: &mut [f32]| -> LaneView {
                 use std::hint::black_box;
                 let tiny = black_box(black_box(1e-30f32) * 1e-10);
                 recorder::gemm(1, 1, 100, &x, false, b, true, c, false);
                 (std::thread::current().name().map(String::from), denormals_flushed(), tiny.is_subnormal(), c[0])
             };
+            let lane0 = |c: &mut [f32]| {
+                let view = lane(&x, c);
+                let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+                while threads == 2 && !started.load(std::sync::atomic::Ordering::Acquire) && std::time::Instant::now() < deadline {
+                    std::thread::yield_now();
+                }
+                view
+            };
+            let lane1 = |c: &mut [f32]| {
+                started.store(true, std::sync::atomic::Ordering::Release);
+                lane(&ones, c)
+            };
             // The recorder is process-wide and other tests may multiply meanwhile: keep only the
             // products that wrote c0 or c1.
             recorder::start_recording();
-            let (a, b) = p.install(|| p.join(|| lane(&x, &mut c0), || lane(&ones, &mut c1)));
+            let (a, b) = p.install(|| p.join(|| lane0(&mut c0), || lane1(&mut c1)));
             let log = recorder::stop_recording();
             let mine = [c0.as_ptr() as usize, c1.as_ptr() as usize];
             let lanes = log.iter().filter(|g| mine.contains(&g.buffers[2])).map(|g| g.lane).collect();
@@ -458,6 +492,10 @@ mod tests {
         for threads in [1, 2] {
             let p = Parallel::new(threads).expect("lanes");
             for round in 0..2000u64 {
+                if round % 200 == 0 {
+                    // Let the worker park: the next join wakes it or takes its closure back.
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                }
                 // A join inside a lane runs both of its closures on that lane's thread.
                 let ((x, y), (z, w)) = p.install(|| {
                     p.join(|| p.join(|| round, || round + 1), || p.join(|| round * 2, || round * 3))

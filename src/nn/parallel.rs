@@ -60,12 +60,14 @@ pub fn denormals_flushed() -> bool {
 /// the other closure itself; the worker spins for a while after each job before it parks, so
 /// the next join of the same update finds it awake. If the worker has not started its closure
 /// when the caller's is done (it was parked, or its core was busy), the caller takes it back and
-/// runs it, as a work-stealing join does, so a join never waits for a thread that is not running. A rayon pool, which this replaces, puts an
-/// idle worker to sleep after 33 `sched_yield`s (rayon-core 1.13, `sleep/mod.rs`), and an
-/// update's serial steps between its joins (the actor's sampling, the losses) are longer than
-/// that: a join then paid a futex wake-up, and the `install` of each update two more. In a
-/// `perf` profile of the 2-thread SAC update at the main job's shapes, the scheduler, the yields
-/// and the futex waits and wake-ups took about a quarter of the samples.
+/// runs it, as a work-stealing join does, so a join never waits for a thread that is not running.
+///
+/// A rayon pool, which this replaces, puts an idle worker to sleep after 33 `sched_yield`s
+/// (rayon-core 1.13, `sleep/mod.rs`), and an update's serial steps between its joins (the actor's
+/// sampling, the losses) are longer than that: a join then paid a futex wake-up, and the
+/// `install` of each update two more. In a `perf` profile of the 2-thread SAC update at the main
+/// job's shapes, the scheduler, the yields and the futex waits and wake-ups took about a quarter
+/// of the samples.
 pub struct Parallel {
     worker: Option<Worker>,
     threads: usize,
@@ -85,7 +87,10 @@ impl Parallel {
             return Err(Error::InvalidConfig("threads is 0; it must be at least 1".into()));
         }
         let worker = if threads > 1 {
-            Some(Worker::start().map_err(|e| Error::InvalidConfig(format!("could not start {threads} training threads: {e}")))?)
+            Some(
+                Worker::start()
+                    .map_err(|e| Error::InvalidConfig(format!("could not start {threads} training threads: {e}")))?,
+            )
         } else {
             None
         };
@@ -430,7 +435,10 @@ mod tests {
             let lane0 = |c: &mut [f32]| {
                 let view = lane(&x, c);
                 let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
-                while threads == 2 && !started.load(std::sync::atomic::Ordering::Acquire) && std::time::Instant::now() < deadline {
+                while threads == 2
+                    && !started.load(std::sync::atomic::Ordering::Acquire)
+                    && std::time::Instant::now() < deadline
+                {
                     std::thread::yield_now();
                 }
                 view
@@ -497,9 +505,8 @@ mod tests {
                     std::thread::sleep(std::time::Duration::from_millis(2));
                 }
                 // A join inside a lane runs both of its closures on that lane's thread.
-                let ((x, y), (z, w)) = p.install(|| {
-                    p.join(|| p.join(|| round, || round + 1), || p.join(|| round * 2, || round * 3))
-                });
+                let ((x, y), (z, w)) =
+                    p.install(|| p.join(|| p.join(|| round, || round + 1), || p.join(|| round * 2, || round * 3)));
                 assert_eq!((x, y, z, w), (round, round + 1, round * 2, round * 3), "{threads} threads, round {round}");
             }
         }
@@ -511,7 +518,9 @@ mod tests {
         let callers: Vec<_> = (0..2u64)
             .map(|t| {
                 let p = std::sync::Arc::clone(&p);
-                std::thread::spawn(move || (0..2000u64).map(|i| p.join(|| i + t, || i * t)).map(|(a, b)| a + b).sum::<u64>())
+                std::thread::spawn(move || {
+                    (0..2000u64).map(|i| p.join(|| i + t, || i * t)).map(|(a, b)| a + b).sum::<u64>()
+                })
             })
             .collect();
         let sums: Vec<u64> = callers.into_iter().map(|h| h.join().expect("caller")).collect();
@@ -522,10 +531,14 @@ mod tests {
     #[test]
     fn a_panic_on_either_lane_reaches_the_caller_and_the_lanes_still_work() {
         let p = Parallel::new(2).expect("lanes");
-        let on_worker = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| p.join(|| 1, || -> u32 { panic!("lane 1 failed") })));
+        let on_worker = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            p.join(|| 1, || -> u32 { panic!("lane 1 failed") })
+        }));
         let message = on_worker.expect_err("lane 1's panic").downcast::<&str>().map(|m| *m);
         assert_eq!(message.ok(), Some("lane 1 failed"));
-        let on_caller = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| p.join(|| -> u32 { panic!("lane 0 failed") }, || 2)));
+        let on_caller = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            p.join(|| -> u32 { panic!("lane 0 failed") }, || 2)
+        }));
         assert!(on_caller.is_err());
         assert_eq!(p.join(|| 3, || 4), (3, 4));
     }

@@ -305,11 +305,14 @@ impl Worker {
         // it to this thread, as a work-stealing join would: the join never waits for a thread
         // that is not running.
         let taken_back = self.slot.state.compare_exchange(POSTED, IDLE, Ordering::Acquire, Ordering::Acquire).is_ok();
-        if taken_back && ra.is_ok() {
-            recorder::set_lane(1);
-            // SAFETY: `pending` is this frame's, of the type `job.run` expects, and the worker
-            // no longer reads the job.
-            unsafe { (job.run)(job.data) };
+        if taken_back {
+            // Unless `a` panicked: then `b` is dropped unrun, and the panic resumes below.
+            if ra.is_ok() {
+                recorder::set_lane(1);
+                // SAFETY: `pending` is this frame's, of the type `job.run` expects, and the
+                // worker no longer reads the job.
+                unsafe { (job.run)(job.data) };
+            }
         } else {
             // Wait for the worker before anything leaves this frame: `pending` lives here.
             wait_for(|| (self.slot.state.load(Ordering::Acquire) == DONE).then_some(()), std::thread::yield_now);
@@ -541,6 +544,36 @@ mod tests {
         }));
         assert!(on_caller.is_err());
         assert_eq!(p.join(|| 3, || 4), (3, 4));
+    }
+
+    /// Lanes whose worker never runs a job, so that every join takes lane 1's closure back.
+    fn unserved() -> Worker {
+        use std::sync::atomic::{AtomicBool, AtomicU8};
+        let slot = std::sync::Arc::new(Slot {
+            state: AtomicU8::new(IDLE),
+            busy: AtomicBool::new(false),
+            job: std::cell::UnsafeCell::new(None),
+        });
+        Worker { slot, thread: None }
+    }
+
+    #[test]
+    fn a_panic_on_lane_0_with_lane_1_taken_back_does_not_wait_forever() {
+        // The bug: a join whose lane 0 panicked took lane 1's closure back, did not run it, and
+        // then waited for the worker to finish it.
+        let worker = unserved();
+        assert!(worker.claim());
+        assert_eq!(worker.join(|| 1, || 2), (1, 2), "taken back and run here");
+        assert!(worker.claim());
+        let on_caller = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            worker.join(|| -> u32 { panic!("lane 0 failed") }, || 2)
+        }));
+        assert!(on_caller.is_err());
+        assert!(worker.claim(), "the join released the worker");
+        let on_lane_1 = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            worker.join(|| 1, || -> u32 { panic!("lane 1 failed") })
+        }));
+        assert!(on_lane_1.is_err());
     }
 
     #[test]

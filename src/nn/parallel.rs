@@ -24,28 +24,48 @@
 use super::gemm::{self as recorder, Lanes};
 use crate::{Error, Result};
 
+/// The flush-to-zero (bit 15) and denormals-are-zero (bit 6) bits of MXCSR.
+const FTZ_DAZ: u32 = 0x8040;
+
+/// The calling thread's MXCSR.
+#[cfg(target_arch = "x86_64")]
+fn mxcsr() -> u32 {
+    let mut csr: u32 = 0;
+    // SAFETY: stores the calling thread's MXCSR into a local.
+    unsafe { core::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack)) };
+    csr
+}
+
+/// Set the calling thread's FTZ and DAZ bits to those of `bits` (other bits of `bits` are
+/// ignored) and return their previous value. No effect, and 0, on non-x86_64 targets.
+fn swap_flush_bits(bits: u32) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let csr = mxcsr();
+        let new = (csr & !FTZ_DAZ) | (bits & FTZ_DAZ);
+        // SAFETY: writes the calling thread's MXCSR only, with the value just read and at most
+        // bits 15 and 6 changed, which is always valid and changes no memory.
+        unsafe { core::arch::asm!("ldmxcsr [{}]", in(reg) &new, options(nostack, readonly)) };
+        csr & FTZ_DAZ
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = bits;
+        0
+    }
+}
+
 /// Set flush-to-zero (FTZ) and denormals-are-zero (DAZ) for the calling thread's SSE/AVX unit.
 /// Subnormal results become 0 (relative effect below 1e-38). No effect on non-x86_64 targets.
 pub fn flush_denormals() {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: reads and writes the calling thread's MXCSR register only; setting bits 15 (FTZ)
-    // and 6 (DAZ) is always valid and changes no memory.
-    unsafe {
-        let mut csr: u32 = 0;
-        core::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
-        csr |= 0x8040;
-        core::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, readonly));
-    }
+    swap_flush_bits(FTZ_DAZ);
 }
 
 /// Whether flush-to-zero is on for the calling thread.
 pub fn denormals_flushed() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        let mut csr: u32 = 0;
-        // SAFETY: stores the calling thread's MXCSR into a local.
-        unsafe { core::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack)) };
-        csr & 0x8040 == 0x8040
+        mxcsr() & FTZ_DAZ == FTZ_DAZ
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -144,36 +164,20 @@ impl Parallel {
     }
 }
 
-/// Flush-to-zero on the calling thread until dropped, then the thread's previous MXCSR.
+/// Flush-to-zero on the calling thread until dropped, then the thread's previous FTZ and DAZ bits.
 struct FlushWhile {
-    #[cfg(target_arch = "x86_64")]
     saved: u32,
 }
 
 impl FlushWhile {
     fn start() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            let mut saved: u32 = 0;
-            // SAFETY: stores the calling thread's MXCSR into a local.
-            unsafe { core::arch::asm!("stmxcsr [{}]", in(reg) &mut saved, options(nostack)) };
-            flush_denormals();
-            Self { saved }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            Self {}
-        }
+        Self { saved: swap_flush_bits(FTZ_DAZ) }
     }
 }
 
 impl Drop for FlushWhile {
     fn drop(&mut self) {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: loads a value read from this thread's MXCSR by `start`, so it is valid.
-        unsafe {
-            core::arch::asm!("ldmxcsr [{}]", in(reg) &self.saved, options(nostack, readonly));
-        }
+        swap_flush_bits(self.saved);
     }
 }
 
@@ -346,7 +350,6 @@ impl Drop for Worker {
 fn serve(slot: &Slot) {
     use std::sync::atomic::Ordering;
     flush_denormals();
-    recorder::set_lane(1);
     loop {
         let posted = |state: u8| (state == POSTED || state == EXIT).then_some(state);
         // Parked, it is woken by the unpark that follows every POSTED and EXIT store (a token
@@ -403,14 +406,7 @@ mod tests {
     /// Clear flush-to-zero and denormals-are-zero on the calling thread (the opposite of
     /// [`flush_denormals`]), so that a test thread starts from the hardware default.
     fn keep_denormals() {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as in `flush_denormals`: the calling thread's MXCSR only, clearing bits 15 and 6.
-        unsafe {
-            let mut csr: u32 = 0;
-            core::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
-            csr &= !0x8040;
-            core::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, readonly));
-        }
+        swap_flush_bits(0);
     }
 
     /// What a lane saw: the thread's name, whether flush-to-zero was on, whether 1e-30·1e-10

@@ -47,8 +47,8 @@ pub struct GemmCall {
     /// Addresses of the operands (A, B, C), so a replay can reproduce which products share a
     /// buffer (and so the update's cache behaviour), not just their shapes.
     pub buffers: [usize; 3],
-    /// The product ran on the crate's row-blocked kernel ([`gemm_then`]) rather than the `gemm`
-    /// crate's: a replay runs it there too (without the pass that followed each block).
+    /// The product ran on the crate's row-blocked kernel ([`gemm`] or [`gemm_then`]) rather than
+    /// the `gemm` crate's: a replay runs it there too (without the pass that followed each block).
     pub row_blocked: bool,
 }
 
@@ -100,6 +100,11 @@ pub(crate) fn set_lane(lane: usize) {
 
 /// C (m×n) = op(A)·op(B), or C += op(A)·op(B) when `accumulate`.
 ///
+/// Where the CPU has AVX-512F and the shape allows, an overwriting product with A untransposed
+/// runs on the crate's row-blocked kernel (see [`gemm_then`]), with the same bits; otherwise, and
+/// always for a transposed A (a weight gradient `dZᵀ·X`, where the crate's packing of A was as
+/// fast or faster at these shapes), on the `gemm` crate.
+///
 /// # Shapes
 /// `a` holds op(A) as m×k row-major, or k×m when `a_trans`; `b` holds op(B) as k×n, or n×k when
 /// `b_trans`; `c` is m×n row-major. Lengths are checked (a mismatch is an internal bug and panics
@@ -107,6 +112,42 @@ pub(crate) fn set_lane(lane: usize) {
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    a_trans: bool,
+    b: &[f32],
+    b_trans: bool,
+    c: &mut [f32],
+    accumulate: bool,
+) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
+    #[cfg(target_arch = "x86_64")]
+    if !accumulate && !a_trans && rows::usable(m, n, k) {
+        record(GemmCall {
+            m,
+            n,
+            k,
+            a_trans,
+            b_trans,
+            accumulate,
+            lane: 0,
+            phase: 0,
+            buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
+            row_blocked: true,
+        });
+        // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
+        unsafe { rows::product(m, n, k, a, b, b_trans, c, Epilogue::None) };
+        return;
+    }
+    crate_gemm(m, n, k, a, a_trans, b, b_trans, c, accumulate);
+}
+
+/// [`gemm`] on the `gemm` crate, whatever the CPU and shape.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn crate_gemm(
     m: usize,
     n: usize,
     k: usize,
@@ -256,7 +297,7 @@ pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bo
         epilogue.slice().len()
     );
     #[cfg(target_arch = "x86_64")]
-    if rows::usable(m, n, k, b_trans) {
+    if rows::usable(m, n, k) {
         record(GemmCall {
             m,
             n,
@@ -273,7 +314,7 @@ pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bo
         unsafe { rows::product(m, n, k, a, b, b_trans, c, epilogue) };
         return;
     }
-    gemm(m, n, k, a, false, b, b_trans, c, false);
+    crate_gemm(m, n, k, a, false, b, b_trans, c, false);
     epilogue.apply(&mut c[..m * n]);
 }
 
@@ -380,9 +421,9 @@ fn run_calls(calls: &[BufferedCall], buffers: &[RwLock<Vec<f32>>]) {
             continue;
         };
         if g.row_blocked {
-            gemm_then(g.m, g.n, g.k, &a, &b, g.b_trans, &mut c, Epilogue::None);
+            gemm(g.m, g.n, g.k, &a, g.a_trans, &b, g.b_trans, &mut c, false);
         } else {
-            gemm(g.m, g.n, g.k, &a, g.a_trans, &b, g.b_trans, &mut c, g.accumulate);
+            crate_gemm(g.m, g.n, g.k, &a, g.a_trans, &b, g.b_trans, &mut c, g.accumulate);
         }
     }
 }
@@ -414,10 +455,11 @@ mod tests {
         }
     }
 
+    /// `gemm_then` against the `gemm` crate's product followed by the pass, bit for bit.
     #[test]
     fn gemm_then_is_the_product_then_the_pass_on_every_shape() {
         // Shapes the row-blocked kernel takes (where the CPU has AVX-512F) and shapes it leaves
-        // to the gemm crate: k ≤ 2, one column, few outputs, a transposed B with 2k > m.
+        // to the gemm crate: k ≤ 2, one column, few outputs.
         for (m, n, k) in [(256, 64, 64), (256, 64, 2), (256, 1, 64), (8, 8, 8), (64, 64, 64), (256, 4, 7)] {
             let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
             let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.61).cos()).collect();
@@ -426,7 +468,7 @@ mod tests {
             for b_trans in [false, true] {
                 for epilogue in [Epilogue::BiasRelu(&bias), Epilogue::ReluMask(&h), Epilogue::BiasTanh(&bias)] {
                     let mut want = vec![0.0; m * n];
-                    gemm(m, n, k, &a, false, &b, b_trans, &mut want, false);
+                    crate_gemm(m, n, k, &a, false, &b, b_trans, &mut want, false);
                     epilogue.apply(&mut want);
                     let mut c = vec![f32::NAN; m * n];
                     gemm_then(m, n, k, &a, &b, b_trans, &mut c, epilogue);

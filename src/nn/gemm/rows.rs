@@ -48,13 +48,13 @@ pub(super) fn available() -> bool {
 }
 
 /// Whether the kernel takes `C (m×n) = A (m×k) · op(B)`: the shapes on which it gives the `gemm`
-/// crate's bits (see the module docs), and, for a transposed B, where the transpose costs less
-/// than the pass it saves. The transpose costs about n·k element moves, the pass it saves about
-/// m·n, and the product m·n·k fused multiply-adds; measured on a Zen 5 core, the transpose of a
-/// 64×64 B took 0.4 µs against 0.8 µs for the pass over a 256×64 C, and at 256×256 the transpose
-/// (8.6 µs, out of L1) outweighed the pass (4–5 µs). So a transposed B needs 2k ≤ m.
-pub(super) fn usable(m: usize, n: usize, k: usize, b_trans: bool) -> bool {
-    m >= 2 && n >= 2 && m * n > 256 && (3..=512).contains(&k) && (!b_trans || 2 * k <= m) && available()
+/// crate's bits (see the module docs). A transposed B costs a transpose of about n·k element
+/// moves first (8.6 µs for a 256×256 B on a Zen 5 core, out of L1), but the crate packs a
+/// transposed B too: measured one shape at a time on that core (the fastest of 200 alternating
+/// runs), `x·Wᵀ` took 191 µs here against 224 µs on the crate at batch 256 and 256×256 (the
+/// forward pass of a Pendulum critic's hidden layer), and 10.7 against 11.4 µs at 64×64.
+pub(super) fn usable(m: usize, n: usize, k: usize) -> bool {
+    m >= 2 && n >= 2 && m * n > 256 && (3..=512).contains(&k) && available()
 }
 
 /// C = A·op(B) (A m×k row-major; B k×n row-major, or n×k when `b_trans`), followed by
@@ -299,10 +299,10 @@ mod tests {
             .collect()
     }
 
-    /// The gemm crate's product (through the crate's plain wrapper, which never takes this kernel).
+    /// The gemm crate's product.
     fn crate_product(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bool) -> Vec<f32> {
         let mut c = vec![f32::NAN; m * n];
-        super::super::gemm(m, n, k, a, false, b, b_trans, &mut c, false);
+        super::super::crate_gemm(m, n, k, a, false, b, b_trans, &mut c, false);
         c
     }
 
@@ -322,11 +322,13 @@ mod tests {
             (37, 85, 3),
             (300, 130, 150),
             (1030, 17, 512),
+            (256, 256, 256),
+            (256, 2, 256),
         ];
         let mut checked = 0;
         for (m, n, k) in shapes {
             for b_trans in [false, true] {
-                if !usable(m, n, k, b_trans) {
+                if !usable(m, n, k) {
                     continue;
                 }
                 let (a, b) = (values(m * k, 1), values(k * n, 2));
@@ -364,7 +366,7 @@ mod tests {
                 }
             }
         }
-        assert!(checked >= 60, "only {checked} cases ran");
+        assert!(checked >= 110, "only {checked} cases ran");
     }
 
     #[test]

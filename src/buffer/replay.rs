@@ -76,6 +76,10 @@ impl Batch {
             ("cost", &self.cost, 1),
             ("next_obs", &self.next_obs, self.obs_dim),
         ] {
+            // The vectorised check first; the scan for the position only on failure.
+            if crate::nn::kernels::all_finite(col) {
+                continue;
+            }
             if let Some(i) = col.iter().position(|v| !v.is_finite()) {
                 return Err(Error::InvalidArgument(format!(
                     "batch column {name} has a non-finite value {} at row {}",
@@ -367,6 +371,44 @@ mod tests {
         assert!(buf.is_empty());
         assert!(buf.sample_into(1, &mut Rng::seed_from(0), &mut Batch::default()).is_err());
         Ok(())
+    }
+
+    #[test]
+    fn a_batch_with_a_non_finite_value_is_refused_naming_its_column_and_row() {
+        let rows = 40;
+        let batch = Batch {
+            size: rows,
+            obs_dim: 3,
+            act_dim: 2,
+            obs: vec![0.5; rows * 3],
+            act: vec![-0.5; rows * 2],
+            reward: vec![1.0; rows],
+            cost: vec![0.0; rows],
+            next_obs: vec![0.25; rows * 3],
+            terminated: vec![0.0; rows],
+        };
+        assert!(batch.validate().is_ok());
+        // Past the first 16 elements (the vectorised check's first block) and at the very end.
+        for (column, index, value, row) in [
+            ("next_obs", 3 * 29 + 2, f32::NAN, 29),
+            ("act", 2 * 39 + 1, f32::NEG_INFINITY, 39),
+            ("reward", 17, f32::INFINITY, 17),
+            ("obs", 0, f32::NAN, 0),
+        ] {
+            let mut bad = batch.clone();
+            let col = match column {
+                "next_obs" => &mut bad.next_obs,
+                "act" => &mut bad.act,
+                "reward" => &mut bad.reward,
+                _ => &mut bad.obs,
+            };
+            col[index] = value;
+            let err = bad.validate().expect_err(column).to_string();
+            assert!(
+                err.contains(&format!("batch column {column} has a non-finite value {value} at row {row}")),
+                "{err}"
+            );
+        }
     }
 
     #[test]

@@ -12,6 +12,7 @@
 //! activation, or the activation's derivative). On AVX-512 CPUs it runs the shapes of an MLP
 //! layer on a row-blocked kernel of the crate's own that applies the pass to each tile in
 //! registers, with the gemm crate's bits; elsewhere it is the gemm crate and then the pass.
+//! [`gemm`] takes the same kernel for a product that overwrites C with A untransposed.
 //!
 //! A recorder can log every product (shape, transposes, lane and phase) so that a bench can
 //! replay exactly the same GEMMs alone: the "GEMM-only" reference of an update. Its state (the
@@ -125,18 +126,7 @@ pub fn gemm(
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
     #[cfg(target_arch = "x86_64")]
     if !accumulate && !a_trans && rows::usable(m, n, k) {
-        record(GemmCall {
-            m,
-            n,
-            k,
-            a_trans,
-            b_trans,
-            accumulate,
-            lane: 0,
-            phase: 0,
-            buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
-            row_blocked: true,
-        });
+        record(m, n, k, [a, b, &*c], (a_trans, b_trans, accumulate), true);
         // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
         unsafe { rows::product(m, n, k, a, b, b_trans, c, Epilogue::None) };
         return;
@@ -159,18 +149,7 @@ fn crate_gemm(
     accumulate: bool,
 ) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
-    record(GemmCall {
-        m,
-        n,
-        k,
-        a_trans,
-        b_trans,
-        accumulate,
-        lane: 0,
-        phase: 0,
-        buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
-        row_blocked: false,
-    });
+    record(m, n, k, [a, b, &*c], (a_trans, b_trans, accumulate), false);
     if m == 0 || n == 0 {
         return;
     }
@@ -211,10 +190,23 @@ fn crate_gemm(
     }
 }
 
-/// Log `call` (with this thread's lane and the current phase) when the recorder is on.
-fn record(call: GemmCall) {
+/// Log the product of `m`, `n`, `k` on `operands` (A, B, C) with `(a_trans, b_trans,
+/// accumulate)`, with this thread's lane and the current phase, when the recorder is on.
+fn record(m: usize, n: usize, k: usize, operands: [&[f32]; 3], flags: (bool, bool, bool), row_blocked: bool) {
     if recording() {
-        let call = GemmCall { lane: LANE.with(|l| l.get()), phase: PHASE.load(Ordering::Relaxed), ..call };
+        let (a_trans, b_trans, accumulate) = flags;
+        let call = GemmCall {
+            m,
+            n,
+            k,
+            a_trans,
+            b_trans,
+            accumulate,
+            lane: LANE.with(|l| l.get()),
+            phase: PHASE.load(Ordering::Relaxed),
+            buffers: operands.map(|x| x.as_ptr() as usize),
+            row_blocked,
+        };
         if let Ok(mut log) = RECORD.lock() {
             log.push(call);
         }
@@ -298,18 +290,7 @@ pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bo
     );
     #[cfg(target_arch = "x86_64")]
     if rows::usable(m, n, k) {
-        record(GemmCall {
-            m,
-            n,
-            k,
-            a_trans: false,
-            b_trans,
-            accumulate: false,
-            lane: 0,
-            phase: 0,
-            buffers: [a.as_ptr() as usize, b.as_ptr() as usize, c.as_ptr() as usize],
-            row_blocked: true,
-        });
+        record(m, n, k, [a, b, &*c], (false, b_trans, false), true);
         // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
         unsafe { rows::product(m, n, k, a, b, b_trans, c, epilogue) };
         return;

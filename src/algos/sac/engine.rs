@@ -90,31 +90,52 @@ impl Engine {
     }
 }
 
+/// `noise` ← `len` standard normals from `rng`.
+fn draw_noise<R: rand::Rng + ?Sized>(noise: &mut Vec<f32>, len: usize, rng: &mut R) {
+    noise.clear();
+    noise.extend((0..len).map(|_| -> f32 { StandardNormal.sample(&mut *rng) }));
+}
+
 impl Lanes<'_> {
     /// Draw the reparameterisation noise (a′ first, then ã: `batch·act_dim` standard normals
     /// each, from `rng`), sample a′ ~ π(·|s′) and ã ~ π(·|s) from `actor` on the two lanes, and
-    /// build the critics' input rows `[s, a]`, `[s′, a′]`, `[s, ã]`.
-    pub(crate) fn sample_actions<R: rand::Rng + ?Sized>(
+    /// build the critics' input rows `[s, a]`, `[s′, a′]`, `[s, ã]`. Lane 1 draws ã's noise
+    /// while lane 0 samples a′ (after a′'s noise, so the draws keep their order), and each lane
+    /// builds the rows of its own sample.
+    pub(crate) fn sample_actions<R: rand::Rng + Send + ?Sized>(
         &mut self,
         actor: &SquashedGaussianActor,
         batch: &Batch,
         rng: &mut R,
     ) {
-        let b = &mut *self.b;
-        let (n, od, ad) = (batch.size, b.obs_dim, b.act_dim);
-        for noise in [&mut b.noise_next, &mut b.noise_cur] {
-            noise.clear();
-            noise.extend((0..n * ad).map(|_| -> f32 { StandardNormal.sample(&mut *rng) }));
-        }
-        let (tape_next, next, tape_cur, cur) = (&mut b.tape_next, &mut b.next, &mut b.tape_cur, &mut b.cur);
-        let (noise_next, noise_cur) = (&b.noise_next, &b.noise_cur);
+        let Buffers {
+            obs_dim: od,
+            act_dim: ad,
+            noise_next,
+            noise_cur,
+            tape_next,
+            tape_cur,
+            next,
+            cur,
+            x,
+            x_next,
+            x_pi,
+            ..
+        } = &mut *self.b;
+        let (n, od, ad) = (batch.size, *od, *ad);
+        draw_noise(noise_next, n * ad, rng);
         self.parallel.join(
-            || actor.sample(&batch.next_obs, n, noise_next, tape_next, next),
-            || actor.sample(&batch.obs, n, noise_cur, tape_cur, cur),
+            || {
+                actor.sample(&batch.next_obs, n, noise_next, tape_next, next);
+                concat_rows(&batch.next_obs, od, &next.action, ad, x_next);
+                concat_rows(&batch.obs, od, &batch.act, ad, x);
+            },
+            || {
+                draw_noise(noise_cur, n * ad, rng);
+                actor.sample(&batch.obs, n, noise_cur, tape_cur, cur);
+                concat_rows(&batch.obs, od, &cur.action, ad, x_pi);
+            },
         );
-        concat_rows(&batch.obs, od, &batch.act, ad, &mut b.x);
-        concat_rows(&batch.next_obs, od, &b.next.action, ad, &mut b.x_next);
-        concat_rows(&batch.obs, od, &b.cur.action, ad, &mut b.x_pi);
     }
 
     /// log π(a′|s′) of the target actions.

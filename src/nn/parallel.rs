@@ -239,6 +239,14 @@ struct Slot {
     job: std::cell::UnsafeCell<Option<Job>>,
 }
 
+impl Slot {
+    /// No job, and no join holding the worker.
+    fn idle() -> Self {
+        use std::sync::atomic::{AtomicBool, AtomicU8};
+        Self { state: AtomicU8::new(IDLE), busy: AtomicBool::new(false), job: std::cell::UnsafeCell::new(None) }
+    }
+}
+
 // SAFETY: `job` is written only by the caller that holds `busy` while the state is IDLE, and read
 // only by the worker after it has moved the state from POSTED to RUNNING (Release/Acquire on
 // `state`); the pointer in it is used only before the worker stores DONE, while the caller waits
@@ -274,12 +282,7 @@ unsafe fn run_pending<F: FnOnce() -> R, R>(data: *mut ()) {
 
 impl Worker {
     fn start() -> std::io::Result<Self> {
-        use std::sync::atomic::{AtomicBool, AtomicU8};
-        let slot = std::sync::Arc::new(Slot {
-            state: AtomicU8::new(IDLE),
-            busy: AtomicBool::new(false),
-            job: std::cell::UnsafeCell::new(None),
-        });
+        let slot = std::sync::Arc::new(Slot::idle());
         let shared = std::sync::Arc::clone(&slot);
         let thread = std::thread::Builder::new().name("tailsafe-lane-1".into()).spawn(move || serve(&shared))?;
         Ok(Self { slot, thread: Some(thread) })
@@ -544,13 +547,7 @@ mod tests {
 
     /// Lanes whose worker never runs a job, so that every join takes lane 1's closure back.
     fn unserved() -> Worker {
-        use std::sync::atomic::{AtomicBool, AtomicU8};
-        let slot = std::sync::Arc::new(Slot {
-            state: AtomicU8::new(IDLE),
-            busy: AtomicBool::new(false),
-            job: std::cell::UnsafeCell::new(None),
-        });
-        Worker { slot, thread: None }
+        Worker { slot: std::sync::Arc::new(Slot::idle()), thread: None }
     }
 
     #[test]

@@ -80,8 +80,7 @@ impl Engine {
         if deterministic {
             actor.deterministic(obs, 1, &mut b.tape_act, &mut b.action);
         } else {
-            b.noise_cur.clear();
-            b.noise_cur.extend((0..b.act_dim).map(|_| -> f32 { StandardNormal.sample(rng) }));
+            draw_noise(&mut b.noise_cur, b.act_dim, rng);
             let mut sample = ActorSample::default();
             actor.sample(obs, 1, &b.noise_cur, &mut b.tape_act, &mut sample);
             b.action = sample.action;

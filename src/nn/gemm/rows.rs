@@ -327,10 +327,10 @@ mod tests {
         ];
         let mut checked = 0;
         for (m, n, k) in shapes {
+            if !usable(m, n, k) {
+                continue;
+            }
             for b_trans in [false, true] {
-                if !usable(m, n, k) {
-                    continue;
-                }
                 let (a, b) = (values(m * k, 1), values(k * n, 2));
                 // A bias, and a mask with zeros, NaN and both signs (the post-activation of a
                 // ReLU or a tanh would not be negative or NaN, but the passes define them).

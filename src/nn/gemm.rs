@@ -12,7 +12,8 @@
 //! activation, or the activation's derivative). On AVX-512 CPUs it runs the shapes of an MLP
 //! layer on a row-blocked kernel of the crate's own that applies the pass to each tile in
 //! registers, with the gemm crate's bits; elsewhere it is the gemm crate and then the pass.
-//! [`gemm`] takes the same kernel for a product that overwrites C with A untransposed.
+//! [`gemm`] takes the same kernel for a product that overwrites C with A untransposed, and a
+//! second one of the crate's for the weight gradient of a layer with few inputs.
 //!
 //! A recorder can log every product (shape, transposes, lane and phase) so that a bench can
 //! replay exactly the same GEMMs alone: the "GEMM-only" reference of an update. Its state (the
@@ -48,7 +49,7 @@ pub struct GemmCall {
     /// Addresses of the operands (A, B, C), so a replay can reproduce which products share a
     /// buffer (and so the update's cache behaviour), not just their shapes.
     pub buffers: [usize; 3],
-    /// The product ran on the crate's row-blocked kernel ([`gemm`] or [`gemm_then`]) rather than
+    /// The product ran on one of the crate's own kernels ([`gemm`] or [`gemm_then`]) rather than
     /// the `gemm` crate's: a replay runs it there too (without the pass that followed each block).
     pub row_blocked: bool,
 }
@@ -101,10 +102,11 @@ pub(crate) fn set_lane(lane: usize) {
 
 /// C (m×n) = op(A)·op(B), or C += op(A)·op(B) when `accumulate`.
 ///
-/// Where the CPU has AVX-512F and the shape allows, an overwriting product with A untransposed
-/// runs on the crate's row-blocked kernel (see [`gemm_then`]), with the same bits; otherwise, and
-/// always for a transposed A (a weight gradient `dZᵀ·X`, where the crate's packing of A was as
-/// fast or faster at these shapes), on the `gemm` crate.
+/// Where the CPU has AVX-512F and the shape allows, an overwriting product runs on the crate's
+/// own kernels, with the same bits: with A untransposed on the row-blocked kernel (see
+/// [`gemm_then`]), and a weight gradient `dZᵀ·X` (A transposed, B not) of up to 32 columns, a
+/// layer with few inputs, on a kernel whose vectors run along C's rows. Otherwise it runs on the
+/// `gemm` crate: wider weight gradients too, where the crate's packing of A was as fast or faster.
 ///
 /// # Shapes
 /// `a` holds op(A) as m×k row-major, or k×m when `a_trans`; `b` holds op(B) as k×n, or n×k when
@@ -129,6 +131,14 @@ pub fn gemm(
         record(m, n, k, [a, b, &*c], (a_trans, b_trans, accumulate), true);
         // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
         unsafe { rows::product(m, n, k, a, b, b_trans, c, Epilogue::None) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if !accumulate && a_trans && !b_trans && rows::usable_transposed_a(m, n, k) {
+        record(m, n, k, [a, b, &*c], (a_trans, b_trans, accumulate), true);
+        // SAFETY: `usable_transposed_a` held (the CPU has AVX-512F and FMA) and the lengths
+        // were checked.
+        unsafe { rows::product_transposed_a(m, n, k, a, b, c) };
         return;
     }
     crate_gemm(m, n, k, a, a_trans, b, b_trans, c, accumulate);

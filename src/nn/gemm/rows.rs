@@ -15,6 +15,9 @@
 //!
 //! B is read as k×n rows. A transposed B (the forward pass's `x·Wᵀ`) is first transposed into
 //! a per-thread buffer, 16×16 blocks at a time.
+//!
+//! [`product_transposed_a`] is the weight gradient `dZᵀ·X` of a layer with few inputs (a
+//! first layer): the same chains, with the vectors along C's rows, which are the long side.
 
 use super::Epilogue;
 use crate::nn::kernels;
@@ -219,6 +222,114 @@ unsafe fn tile<const R: usize, const V: usize, const E: u8>(
     }
 }
 
+/// The widest C that [`product_transposed_a`] takes. Measured on a Zen 5 core at k = 256 (the
+/// fastest of 2 000 calls, crate against this kernel): 64×24 4.4 against 6.2 µs, 64×32 6.1
+/// against 6.8, 256×24 18.0 against 23.0; at 256×64 the crate is ahead (42.1 against 46.2).
+const SKINNY: usize = 32;
+
+/// Whether [`product_transposed_a`] takes `C (m×n) = Aᵀ·B` (A stored k×m): a weight gradient
+/// `dZᵀ·X` of a layer with few inputs (n ≤ 32), on the shapes where the crate's bits are known
+/// (see [`usable`]). The crate vectorises along C's columns, so a first layer's weight gradient
+/// ran at 25–53 GFLOP/s there, measured on a Zen 5 core at batch 256: 5.8 µs at 64×7 (the
+/// drone's actor in the main job), 5.6 at 64×9 (its critics), 21.2 at 256×4 (Pendulum's
+/// critics); on this kernel 1.7, 1.8 and 3.3 µs.
+pub(super) fn usable_transposed_a(m: usize, n: usize, k: usize) -> bool {
+    n <= SKINNY && usable(m, n, k)
+}
+
+/// C (m×n) = Aᵀ·B for A stored k×m and B k×n, both row-major, C overwritten; n small (see
+/// [`usable_transposed_a`]). It computes Cᵀ = Bᵀ·A in tiles of up to six columns of C by 64
+/// rows: each step p of k loads 64 elements of A's row p and broadcasts six of B's row p, so
+/// the vectors run along C's long side. Each element is the chain
+/// `acc = fma(a[p][i], b[p][j], acc)` over p ascending from +0, as in [`product`].
+///
+/// # Safety
+/// [`usable_transposed_a`] returned true for these dimensions, and the slices hold at least k·m,
+/// k·n and m·n elements.
+#[target_feature(enable = "avx512f,fma")]
+pub(super) unsafe fn product_transposed_a(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+    debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    let mut j = 0;
+    while j < n {
+        let cols = ROWS.min(n - j);
+        let mut i = 0;
+        while i < m {
+            let rows = COLS.min(m - i);
+            // SAFETY: columns i..i+rows of A's k rows (stride m), columns j..j+cols of B's k rows
+            // (stride n) and the block of C at rows i..i+rows, columns j..j+cols are in bounds
+            // (i + rows ≤ m, j + cols ≤ n; lengths checked by the caller).
+            unsafe {
+                let (ap, bp, cp) = (a.as_ptr().add(i), b.as_ptr().add(j), c.as_mut_ptr().add(i * n + j));
+                macro_rules! go {
+                    ($($c:literal)*) => {
+                        match (cols, rows.div_ceil(16)) {
+                            $(($c, 1) => tile_transposed::<$c, 1>(k, ap, m, bp, n, cp, rows),
+                              ($c, 2) => tile_transposed::<$c, 2>(k, ap, m, bp, n, cp, rows),
+                              ($c, 3) => tile_transposed::<$c, 3>(k, ap, m, bp, n, cp, rows),
+                              ($c, _) => tile_transposed::<$c, 4>(k, ap, m, bp, n, cp, rows),)*
+                            _ => unreachable!(),
+                        }
+                    };
+                }
+                go!(1 2 3 4 5 6);
+            }
+            i += COLS;
+        }
+        j += ROWS;
+    }
+}
+
+/// One block of C = Aᵀ·B: `rows` ≤ 16·V rows by C columns, stored element by element.
+///
+/// # Safety
+/// AVX-512F and FMA; `a` points at k rows of at least `rows` elements (stride `lda`), `b` at k
+/// rows of at least C elements (stride `ldb`), `c` at `rows` rows of at least C elements
+/// (stride `ldb`, C's row length n).
+#[target_feature(enable = "avx512f,fma")]
+#[inline]
+unsafe fn tile_transposed<const C: usize, const V: usize>(
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    ldb: usize,
+    c: *mut f32,
+    rows: usize,
+) {
+    let masks: [__mmask16; V] = std::array::from_fn(|v| {
+        let left = rows.saturating_sub(16 * v).min(16);
+        ((1u32 << left) - 1) as u16
+    });
+    let mut acc = [[_mm512_setzero_ps(); V]; C];
+    for p in 0..k {
+        // SAFETY: row p < k of A, lanes beyond `rows` masked; b[p·ldb + j] with j < C.
+        unsafe {
+            let row = a.add(p * lda);
+            let av: [__m512; V] = std::array::from_fn(|v| _mm512_maskz_loadu_ps(masks[v], row.add(16 * v)));
+            for (j, acc_j) in acc.iter_mut().enumerate() {
+                let x = _mm512_set1_ps(*b.add(p * ldb + j));
+                for (acc_jv, &av) in acc_j.iter_mut().zip(&av) {
+                    *acc_jv = _mm512_fmadd_ps(av, x, *acc_jv);
+                }
+            }
+        }
+    }
+    // Cᵀ's rows in registers become C's columns: through a buffer on the stack.
+    let mut out = [[[0.0f32; 16]; V]; C];
+    for (acc_j, out_j) in acc.iter().zip(&mut out) {
+        for (&value, out_jv) in acc_j.iter().zip(out_j.iter_mut()) {
+            // SAFETY: 16 elements of the buffer.
+            unsafe { _mm512_storeu_ps(out_jv.as_mut_ptr(), value) };
+        }
+    }
+    for i in 0..rows {
+        for (j, out_j) in out.iter().enumerate() {
+            // SAFETY: row i < rows of C, column j < C (the caller's contract).
+            unsafe { *c.add(i * ldb + j) = out_j[i / 16][i % 16] };
+        }
+    }
+}
+
 /// `bt` (k×n) = `b`ᵀ for `b` n×k row-major: 16×16 blocks in registers, the edges element by element.
 ///
 /// # Safety
@@ -367,6 +478,43 @@ mod tests {
             }
         }
         assert!(checked >= 110, "only {checked} cases ran");
+    }
+
+    /// A weight gradient `Aᵀ·B` on the skinny kernel gives the crate's bits, on the main job's
+    /// and Pendulum's first-layer shapes and on edges of m (not a multiple of 16 or of 64), of n
+    /// (one, two and a partial tile of six columns) and of k.
+    #[test]
+    fn the_transposed_a_kernel_gives_the_bits_of_the_gemm_crate() {
+        if !available() {
+            eprintln!("skipped: this CPU has no AVX-512F with FMA");
+            return;
+        }
+        let shapes = [
+            (64, 7, 256),
+            (64, 9, 256),
+            (256, 4, 256),
+            (256, 3, 256),
+            (37, 11, 3),
+            (130, 2, 17),
+            (300, 12, 150),
+            (1030, 5, 512),
+            (85, 6, 64),
+            (64, 24, 256),
+            (256, 32, 256),
+            (70, 31, 100),
+        ];
+        for (m, n, k) in shapes {
+            assert!(usable_transposed_a(m, n, k), "{m}x{n}x{k} is not taken");
+            let (a, b) = (values(k * m, 6), values(k * n, 7));
+            let mut want = vec![f32::NAN; m * n];
+            super::super::crate_gemm(m, n, k, &a, true, &b, false, &mut want, false);
+            let mut c = vec![f32::NAN; m * n];
+            // SAFETY: usable_transposed_a() held; the buffers have the sizes the contract asks.
+            unsafe { product_transposed_a(m, n, k, &a, &b, &mut c) };
+            let differ = c.iter().zip(&want).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+            assert_eq!(differ, 0, "{m}x{n}x{k}: {differ} of {} elements differ", m * n);
+        }
+        assert!(!usable_transposed_a(64, 33, 256) && !usable_transposed_a(8, 8, 8));
     }
 
     #[test]

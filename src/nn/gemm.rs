@@ -105,8 +105,9 @@ pub(crate) fn set_lane(lane: usize) {
 /// Where the CPU has AVX-512F and the shape allows, an overwriting product runs on the crate's
 /// own kernels, with the same bits: with A untransposed on the row-blocked kernel (see
 /// [`gemm_then`]), and a weight gradient `dZᵀ·X` (A transposed, B not) of up to 32 columns, a
-/// layer with few inputs, on a kernel whose vectors run along C's rows. Otherwise it runs on the
-/// `gemm` crate: wider weight gradients too, where the crate's packing of A was as fast or faster.
+/// layer with few inputs (or a single row of C), on a kernel whose vectors run along C's rows;
+/// a k = 1 product as the outer product of two vectors. Otherwise it runs on the `gemm` crate:
+/// wider weight gradients too, where the crate's packing of A was as fast or faster.
 ///
 /// # Shapes
 /// `a` holds op(A) as m×k row-major, or k×m when `a_trans`; `b` holds op(B) as k×n, or n×k when
@@ -131,6 +132,12 @@ pub fn gemm(
         record(m, n, k, [a, b, &*c], (a_trans, b_trans, accumulate), true);
         // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
         unsafe { rows::product(m, n, k, a, b, b_trans, c, Epilogue::None) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if !accumulate && k == 1 && outer_usable(m, n) {
+        record(m, n, k, [a, b, &*c], (a_trans, b_trans, accumulate), true);
+        outer_then(m, n, a, b, c, Epilogue::None);
         return;
     }
     #[cfg(target_arch = "x86_64")]
@@ -256,6 +263,17 @@ impl Epilogue<'_> {
         }
     }
 
+    /// The same pass for rows `start..end` of an m×n C: a mask sliced to those rows (a bias,
+    /// or nothing, as it is).
+    #[cfg(target_arch = "x86_64")]
+    fn rows(self, start: usize, end: usize, n: usize) -> Self {
+        match self {
+            Epilogue::ReluMask(h) => Epilogue::ReluMask(&h[start * n..end * n]),
+            Epilogue::TanhMask(h) => Epilogue::TanhMask(&h[start * n..end * n]),
+            other => other,
+        }
+    }
+
     /// The bias or mask the pass reads (empty for [`Epilogue::None`]).
     fn slice(&self) -> &[f32] {
         match self {
@@ -282,8 +300,9 @@ impl Epilogue<'_> {
 ///
 /// Where the CPU has AVX-512F and the shape allows, the product runs on the crate's row-blocked
 /// kernel, which applies the bias, the ReLU and the ReLU mask to each tile in registers before
-/// storing it (and the tanh passes to each block of six rows right after); otherwise the `gemm`
-/// crate computes C and [`Epilogue::apply`] runs over it. Both compute every element by the same
+/// storing it (and the tanh passes to each block of six rows right after); a k = 1 product (a
+/// one-output layer's backward pass) runs as an outer product, passed block by block.
+/// Otherwise the `gemm` crate computes C and [`Epilogue::apply`] runs over it. Both compute every element by the same
 /// operations, so the result is the same bits either way (tested).
 ///
 /// # Shapes
@@ -299,6 +318,12 @@ pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bo
         epilogue.slice().len()
     );
     #[cfg(target_arch = "x86_64")]
+    if k == 1 && outer_usable(m, n) {
+        record(m, n, k, [a, b, &*c], (false, b_trans, false), true);
+        outer_then(m, n, a, b, c, epilogue);
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if rows::usable(m, n, k) {
         record(m, n, k, [a, b, &*c], (false, b_trans, false), true);
         // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
@@ -307,6 +332,39 @@ pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bo
     }
     crate_gemm(m, n, k, a, false, b, b_trans, c, false);
     epilogue.apply(&mut c[..m * n]);
+}
+
+/// Rows of C per block of [`outer_then`]: 16 rows of a 64-wide layer are 4 KiB, still in L1
+/// when the pass runs over them.
+#[cfg(target_arch = "x86_64")]
+const OUTER_ROWS: usize = 16;
+
+/// Whether [`outer_then`] takes an m×n product with k = 1: on AVX-512 CPUs, where its bits were
+/// checked against the crate, and on the crate's main path (two rows and columns or more, and
+/// over 256 outputs; at 3×5 with B transposed the crate's signs of zero differ).
+#[cfg(target_arch = "x86_64")]
+fn outer_usable(m: usize, n: usize) -> bool {
+    m >= 2 && n >= 2 && m * n > 256 && rows::available()
+}
+
+/// C (m×n) = a·bᵀ, the product of a k = 1 contraction (whatever the transposes: a and b are
+/// vectors either way), then `epilogue` on each block of rows while it is in cache: the
+/// backward pass of a critic's one-output layer, `dq·w` and its ReLU mask. Each element is the
+/// plain product `a[i]·b[j]`, which is what the `gemm` crate computes for k = 1 on AVX-512 CPUs
+/// (checked bit for bit, signed zeros included, for every transpose, in this module's tests); the crate
+/// took 1.5 µs for 256×64 before the pass.
+#[cfg(target_arch = "x86_64")]
+fn outer_then(m: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], epilogue: Epilogue) {
+    let (a, b) = (&a[..m], &b[..n]);
+    for (block, (rows, a_block)) in c[..m * n].chunks_mut(OUTER_ROWS * n).zip(a.chunks(OUTER_ROWS)).enumerate() {
+        for (row, &x) in rows.chunks_exact_mut(n).zip(a_block) {
+            for (c, &y) in row.iter_mut().zip(b) {
+                *c = x * y;
+            }
+        }
+        let first = block * OUTER_ROWS;
+        epilogue.rows(first, first + a_block.len(), n).apply(rows);
+    }
 }
 
 /// Two lanes on which a [`GemmReplay`] runs its phases, as the update ran them: implemented by
@@ -451,7 +509,16 @@ mod tests {
     fn gemm_then_is_the_product_then_the_pass_on_every_shape() {
         // Shapes the row-blocked kernel takes (where the CPU has AVX-512F) and shapes it leaves
         // to the gemm crate: k ≤ 2, one column, few outputs.
-        for (m, n, k) in [(256, 64, 64), (256, 64, 2), (256, 1, 64), (8, 8, 8), (64, 64, 64), (256, 4, 7)] {
+        for (m, n, k) in [
+            (256, 64, 64),
+            (256, 64, 2),
+            (256, 1, 64),
+            (8, 8, 8),
+            (64, 64, 64),
+            (256, 4, 7),
+            (256, 64, 1),
+            (19, 300, 1),
+        ] {
             let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
             let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.61).cos()).collect();
             let bias: Vec<f32> = (0..n).map(|j| (j as f32 * 0.11).sin()).collect();
@@ -477,6 +544,29 @@ mod tests {
     fn a_bias_of_the_wrong_length_is_refused() {
         let mut c = vec![0.0; 20];
         gemm_then(4, 5, 3, &[0.0; 12], &[0.0; 15], false, &mut c, Epilogue::Bias(&[0.0; 3]));
+    }
+
+    /// A product with k = 1, whatever its transposes, gives the crate's bits: the plain product
+    /// of the two vectors, negative zeros included (3×5 and 1×300 stay on the crate).
+    #[test]
+    fn a_k_of_one_gives_the_bits_of_the_gemm_crate() {
+        for (m, n) in [(256, 64), (1000, 7), (17, 300), (256, 2), (3, 5), (1, 300)] {
+            let signed = |i: usize, x: f32| match i % 7 {
+                0 => 0.0,
+                1 => -0.0,
+                _ => x,
+            };
+            let a: Vec<f32> = (0..m).map(|i| signed(i, (i as f32 * 0.37).sin())).collect();
+            let b: Vec<f32> = (0..n).map(|j| signed(j + 3, (j as f32 * 0.61).cos())).collect();
+            for (at, bt) in [(false, false), (true, false), (false, true), (true, true)] {
+                let mut want = vec![f32::NAN; m * n];
+                crate_gemm(m, n, 1, &a, at, &b, bt, &mut want, false);
+                let mut c = vec![f32::NAN; m * n];
+                gemm(m, n, 1, &a, at, &b, bt, &mut c, false);
+                let differ = c.iter().zip(&want).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+                assert_eq!(differ, 0, "{m}x{n}x1 at={at} bt={bt}: {differ} elements differ");
+            }
+        }
     }
 
     fn check_shape(m: usize, n: usize, k: usize) {

@@ -233,7 +233,15 @@ const SKINNY: usize = 32;
 /// ran at 25–53 GFLOP/s there, measured on a Zen 5 core at batch 256: 5.8 µs at 64×7 (the
 /// drone's actor in the main job), 5.6 at 64×9 (its critics), 21.2 at 256×4 (Pendulum's
 /// critics); on this kernel 1.7, 1.8 and 3.3 µs.
+///
+/// It also takes a single row of C (m = 1, the output layer's weight gradient of a critic):
+/// A is then a k-vector, the same memory either way, and the crate computes the same ascending
+/// chain there (checked for 2 ≤ n ≤ 1000 and 3 ≤ k ≤ 512), so that row runs on [`blocks`]: 0.3
+/// against 1.5 µs at 1×64×256.
 pub(super) fn usable_transposed_a(m: usize, n: usize, k: usize) -> bool {
+    if m == 1 {
+        return n >= 2 && (3..=512).contains(&k) && available();
+    }
     n <= SKINNY && usable(m, n, k)
 }
 
@@ -249,6 +257,11 @@ pub(super) fn usable_transposed_a(m: usize, n: usize, k: usize) -> bool {
 #[target_feature(enable = "avx512f,fma")]
 pub(super) unsafe fn product_transposed_a(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
     debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    if m == 1 {
+        // SAFETY: the caller's contract; A (k×1) is the row-major 1×k that `blocks` reads.
+        unsafe { blocks(1, n, k, a, b, c, Epilogue::None) };
+        return;
+    }
     let mut j = 0;
     while j < n {
         let cols = ROWS.min(n - j);
@@ -515,6 +528,19 @@ mod tests {
             assert_eq!(differ, 0, "{m}x{n}x{k}: {differ} of {} elements differ", m * n);
         }
         assert!(!usable_transposed_a(64, 33, 256) && !usable_transposed_a(8, 8, 8));
+        // A single row of C, whatever its width.
+        for (n, k) in [(64, 256), (256, 256), (2, 3), (1000, 512), (17, 100)] {
+            assert!(usable_transposed_a(1, n, k), "1x{n}x{k} is not taken");
+            let (a, b) = (values(k, 8), values(k * n, 9));
+            let mut want = vec![f32::NAN; n];
+            super::super::crate_gemm(1, n, k, &a, true, &b, false, &mut want, false);
+            let mut c = vec![f32::NAN; n];
+            // SAFETY: as above.
+            unsafe { product_transposed_a(1, n, k, &a, &b, &mut c) };
+            let differ = c.iter().zip(&want).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+            assert_eq!(differ, 0, "1x{n}x{k}: {differ} of {n} elements differ");
+        }
+        assert!(!usable_transposed_a(1, 1, 256) && !usable_transposed_a(1, 64, 2));
     }
 
     #[test]

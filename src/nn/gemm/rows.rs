@@ -160,6 +160,15 @@ unsafe fn blocks(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f3
     }
 }
 
+/// The masks of V 16-lane vectors over `len` elements: all lanes up to `len`, none past it.
+#[inline]
+fn lane_masks<const V: usize>(len: usize) -> [__mmask16; V] {
+    std::array::from_fn(|v| {
+        let left = len.saturating_sub(16 * v).min(16);
+        ((1u32 << left) - 1) as u16
+    })
+}
+
 /// One R×(16·V) tile of C, columns past `cols` masked off, stored through the epilogue `E`.
 ///
 /// # Safety
@@ -177,10 +186,7 @@ unsafe fn tile<const R: usize, const V: usize, const E: u8>(
     cols: usize,
     e: *const f32,
 ) {
-    let masks: [__mmask16; V] = std::array::from_fn(|v| {
-        let left = cols.saturating_sub(16 * v).min(16);
-        ((1u32 << left) - 1) as u16
-    });
+    let masks = lane_masks::<V>(cols);
     let mut acc = [[_mm512_setzero_ps(); V]; R];
     for p in 0..k {
         // SAFETY: p < k rows of B, lanes beyond `cols` masked; a[r·k + p] with r < R, p < k.
@@ -309,10 +315,7 @@ unsafe fn tile_transposed<const C: usize, const V: usize>(
     c: *mut f32,
     rows: usize,
 ) {
-    let masks: [__mmask16; V] = std::array::from_fn(|v| {
-        let left = rows.saturating_sub(16 * v).min(16);
-        ((1u32 << left) - 1) as u16
-    });
+    let masks = lane_masks::<V>(rows);
     let mut acc = [[_mm512_setzero_ps(); V]; C];
     for p in 0..k {
         // SAFETY: row p < k of A, lanes beyond `rows` masked; b[p·ldb + j] with j < C.

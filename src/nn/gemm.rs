@@ -12,7 +12,7 @@
 //! activation, or the activation's derivative). On AVX-512 CPUs it runs the shapes of an MLP
 //! layer on a row-blocked kernel of the crate's own that applies the pass to each tile in
 //! registers, with the gemm crate's bits; elsewhere it is the gemm crate and then the pass.
-//! [`gemm`] takes the same kernel for a product that overwrites C with A untransposed, and a
+//! [`gemm()`] takes the same kernel for a product that overwrites C with A untransposed, and a
 //! second one of the crate's for the weight gradient of a layer with few inputs.
 //!
 //! A recorder can log every product (shape, transposes, lane and phase) so that a bench can
@@ -49,7 +49,7 @@ pub struct GemmCall {
     /// Addresses of the operands (A, B, C), so a replay can reproduce which products share a
     /// buffer (and so the update's cache behaviour), not just their shapes.
     pub buffers: [usize; 3],
-    /// The product ran on one of the crate's own kernels ([`gemm`] or [`gemm_then`]) rather than
+    /// The product ran on one of the crate's own kernels ([`gemm()`] or [`gemm_then`]) rather than
     /// the `gemm` crate's: a replay runs it there too (without the pass that followed each block).
     pub row_blocked: bool,
 }

@@ -498,7 +498,8 @@ mod tests {
 
     /// A weight gradient `Aᵀ·B` on the skinny kernel gives the crate's bits, on the main job's
     /// and Pendulum's first-layer shapes and on edges of m (not a multiple of 16 or of 64), of n
-    /// (one, two and a partial tile of six columns) and of k.
+    /// (two columns, whole and partial tiles of six, up to the limit of 32) and of k; then a
+    /// single row of C (m = 1) at several widths.
     #[test]
     fn the_transposed_a_kernel_gives_the_bits_of_the_gemm_crate() {
         if !available() {

@@ -12,8 +12,9 @@
 //! activation, or the activation's derivative). On AVX-512 CPUs it runs the shapes of an MLP
 //! layer on a row-blocked kernel of the crate's own that applies the pass to each tile in
 //! registers, with the gemm crate's bits; elsewhere it is the gemm crate and then the pass.
-//! [`gemm()`] takes the same kernel for a product that overwrites C with A untransposed, and a
-//! second one of the crate's for the weight gradient of a layer with few inputs.
+//! [`gemm()`] takes the same kernel for a product that overwrites C with A untransposed (or with
+//! a single row), an outer product for k = 1, and a second kernel of the crate's for the weight
+//! gradient of a layer with few inputs.
 //!
 //! A recorder can log every product (shape, transposes, lane and phase) so that a bench can
 //! replay exactly the same GEMMs alone: the "GEMM-only" reference of an update. Its state (the
@@ -103,11 +104,15 @@ pub(crate) fn set_lane(lane: usize) {
 /// C (m×n) = op(A)·op(B), or C += op(A)·op(B) when `accumulate`.
 ///
 /// Where the CPU has AVX-512F and the shape allows, an overwriting product runs on the crate's
-/// own kernels, with the same bits: with A untransposed on the row-blocked kernel (see
-/// [`gemm_then`]), and a weight gradient `dZᵀ·X` (A transposed, B not) of up to 32 columns, a
-/// layer with few inputs (or a single row of C), on a kernel whose vectors run along C's rows;
-/// a k = 1 product as the outer product of two vectors. Otherwise it runs on the `gemm` crate:
-/// wider weight gradients too, where the crate's packing of A was as fast or faster.
+/// own kernels, with the same bits:
+/// - A untransposed, or a single row of C (A is then a vector, the same memory either way): the
+///   row-blocked kernel (see [`gemm_then`]);
+/// - a k = 1 product: the outer product of two vectors;
+/// - a weight gradient `dZᵀ·X` (A transposed, B not) of up to 32 columns, a layer with few
+///   inputs: a kernel whose vectors run along C's rows.
+///
+/// Otherwise it runs on the `gemm` crate: wider weight gradients too, where the crate's packing
+/// of A was as fast or faster.
 ///
 /// # Shapes
 /// `a` holds op(A) as m×k row-major, or k×m when `a_trans`; `b` holds op(B) as k×n, or n×k when
@@ -128,7 +133,7 @@ pub fn gemm(
 ) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm: buffer too small for {m}x{k} · {k}x{n}");
     #[cfg(target_arch = "x86_64")]
-    if !accumulate && !a_trans && rows::usable(m, n, k) {
+    if !accumulate && (!a_trans || m == 1) && rows::usable(m, n, k, b_trans) {
         record(m, n, k, [a, b, &*c], (a_trans, b_trans, accumulate), true);
         // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
         unsafe { rows::product(m, n, k, a, b, b_trans, c, Epilogue::None) };
@@ -302,8 +307,8 @@ impl Epilogue<'_> {
 /// kernel, which applies the bias, the ReLU and the ReLU mask to each tile in registers before
 /// storing it (and the tanh passes to each block of six rows right after); a k = 1 product (a
 /// one-output layer's backward pass) runs as an outer product, passed block by block.
-/// Otherwise the `gemm` crate computes C and [`Epilogue::apply`] runs over it. Both compute every element by the same
-/// operations, so the result is the same bits either way (tested).
+/// Otherwise the `gemm` crate computes C and [`Epilogue::apply`] runs over it. Both compute
+/// every element by the same operations, so the result is the same bits either way (tested).
 ///
 /// # Shapes
 /// `a` holds A as m×k row-major; `b` holds op(B) as k×n, or n×k when `b_trans`; `c` is m×n
@@ -324,7 +329,7 @@ pub fn gemm_then(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_trans: bo
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if rows::usable(m, n, k) {
+    if rows::usable(m, n, k, b_trans) {
         record(m, n, k, [a, b, &*c], (false, b_trans, false), true);
         // SAFETY: `usable` held (the CPU has AVX-512F and FMA) and the lengths were checked.
         unsafe { rows::product(m, n, k, a, b, b_trans, c, epilogue) };
@@ -351,8 +356,8 @@ fn outer_usable(m: usize, n: usize) -> bool {
 /// vectors either way), then `epilogue` on each block of rows while it is in cache: the
 /// backward pass of a critic's one-output layer, `dq·w` and its ReLU mask. Each element is the
 /// plain product `a[i]·b[j]`, which is what the `gemm` crate computes for k = 1 on AVX-512 CPUs
-/// (checked bit for bit, signed zeros included, for every transpose, in this module's tests); the crate
-/// took 1.5 µs for 256×64 before the pass.
+/// (checked bit for bit, signed zeros included, for every transpose, in this module's tests).
+/// At 256×64 with the ReLU mask: 1.6 µs, where the crate took 1.5 µs and the mask's pass 0.6.
 #[cfg(target_arch = "x86_64")]
 fn outer_then(m: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], epilogue: Epilogue) {
     let (a, b) = (&a[..m], &b[..n]);
@@ -547,10 +552,17 @@ mod tests {
     }
 
     /// A product with k = 1, whatever its transposes, gives the crate's bits: the plain product
-    /// of the two vectors, negative zeros included (3×5 and 1×300 stay on the crate).
+    /// of the two vectors, negative zeros included. 3×5 and 1×300 stay on the crate.
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn a_k_of_one_gives_the_bits_of_the_gemm_crate() {
-        for (m, n) in [(256, 64), (1000, 7), (17, 300), (256, 2), (3, 5), (1, 300)] {
+        if !rows::available() {
+            eprintln!("skipped: this CPU has no AVX-512F with FMA");
+            return;
+        }
+        assert!(!outer_usable(3, 5) && !outer_usable(1, 300));
+        for (m, n) in [(256, 64), (1000, 7), (17, 300), (256, 2)] {
+            assert!(outer_usable(m, n), "{m}x{n}x1 is not taken");
             let signed = |i: usize, x: f32| match i % 7 {
                 0 => 0.0,
                 1 => -0.0,
@@ -565,6 +577,30 @@ mod tests {
                 gemm(m, n, 1, &a, at, &b, bt, &mut c, false);
                 let differ = c.iter().zip(&want).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
                 assert_eq!(differ, 0, "{m}x{n}x1 at={at} bt={bt}: {differ} elements differ");
+            }
+        }
+    }
+
+    /// A single row of C (a critic's output-layer weight gradient `dqᵀ·H`) gives the crate's
+    /// bits with A stored either way: it runs on the row-blocked kernel where the CPU has AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn a_single_row_of_c_gives_the_bits_of_the_gemm_crate_with_a_either_way() {
+        if !rows::available() {
+            eprintln!("skipped: this CPU has no AVX-512F with FMA");
+            return;
+        }
+        for (n, k) in [(64, 256), (256, 256), (2, 3), (1000, 512), (17, 100)] {
+            assert!(rows::usable(1, n, k, false), "1x{n}x{k} is not taken");
+            let a: Vec<f32> = (0..k).map(|p| (p as f32 * 0.37).sin()).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.61).cos()).collect();
+            for a_trans in [false, true] {
+                let mut want = vec![f32::NAN; n];
+                crate_gemm(1, n, k, &a, a_trans, &b, false, &mut want, false);
+                let mut c = vec![f32::NAN; n];
+                gemm(1, n, k, &a, a_trans, &b, false, &mut c, false);
+                let differ = c.iter().zip(&want).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+                assert_eq!(differ, 0, "1x{n}x{k} a_trans={a_trans}: {differ} of {n} elements differ");
             }
         }
     }

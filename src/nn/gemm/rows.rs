@@ -9,8 +9,10 @@
 //! order, from +0: `acc = fma(a[i][p], b[p][j], acc)` for p = 0, 1, …, k − 1. That is what the
 //! `gemm` crate (0.19, the kernel candle uses) computes on the shapes [`usable`] admits: its
 //! microkernels start every accumulator at zero and add one `mul_add` per step of k; it blocks
-//! k only beyond 512; it writes `1·acc`; and its other paths (k ≤ 2, a single row or column,
-//! fewer than 256 outputs) are excluded here. So a seeded run gives the same bits whichever of
+//! k only beyond 512; it writes `1·acc`; and its other paths (k ≤ 2, a single column, a single
+//! row with B transposed, fewer than 256 outputs over several rows) are excluded here. A single
+//! row with B untransposed takes the crate's vector-times-matrix path, which computes the same
+//! chains. So a seeded run gives the same bits whichever of
 //! the two computes a product (tested against the crate on every shape class).
 //!
 //! B is read as k×n rows. A transposed B (the forward pass's `x·Wᵀ`) is first transposed into
@@ -20,7 +22,6 @@
 //! first layer): the same chains, with the vectors along C's rows, which are the long side.
 
 use super::Epilogue;
-use crate::nn::kernels;
 use std::arch::x86_64::{
     __m512, __mmask16, _CMP_GT_OQ, _mm512_add_ps, _mm512_castpd_ps, _mm512_castps_pd, _mm512_fmadd_ps, _mm512_loadu_ps,
     _mm512_mask_cmp_ps_mask, _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_maskz_mov_ps, _mm512_max_ps,
@@ -56,8 +57,13 @@ pub(super) fn available() -> bool {
 /// transposed B too: measured one shape at a time on that core (the fastest of 200 alternating
 /// runs), `x·Wᵀ` took 191 µs here against 224 µs on the crate at batch 256 and 256×256 (the
 /// forward pass of a Pendulum critic's hidden layer), and 10.7 against 11.4 µs at 64×64.
-pub(super) fn usable(m: usize, n: usize, k: usize) -> bool {
-    m >= 2 && n >= 2 && m * n > 256 && (3..=512).contains(&k) && available()
+///
+/// A single row of C (m = 1) is taken with B untransposed: a critic's output-layer weight
+/// gradient `dqᵀ·H`, whose A is a k-vector, the same memory as its transpose (see
+/// [`super::gemm`]). That took 0.36 µs here against 1.47 µs on the crate at 1×64×256.
+pub(super) fn usable(m: usize, n: usize, k: usize, b_trans: bool) -> bool {
+    let outputs = if m == 1 { !b_trans } else { m * n > 256 };
+    outputs && n >= 2 && (3..=512).contains(&k) && available()
 }
 
 /// C = A·op(B) (A m×k row-major; B k×n row-major, or n×k when `b_trans`), followed by
@@ -150,11 +156,8 @@ unsafe fn blocks(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f3
             }
             j += COLS;
         }
-        let block = &mut c[i * n..(i + rows) * n];
-        match epilogue {
-            Epilogue::BiasTanh(bias) => kernels::bias_activation(block, bias, Some(crate::nn::Activation::Tanh)),
-            Epilogue::TanhMask(h) => kernels::tanh_mask(block, &h[i * n..(i + rows) * n]),
-            _ => {}
+        if let Epilogue::BiasTanh(_) | Epilogue::TanhMask(_) = epilogue {
+            epilogue.rows(i, i + rows, n).apply(&mut c[i * n..(i + rows) * n]);
         }
         i += rows;
     }
@@ -238,17 +241,10 @@ const SKINNY: usize = 32;
 /// (see [`usable`]). The crate vectorises along C's columns, so a first layer's weight gradient
 /// ran at 25–53 GFLOP/s there, measured on a Zen 5 core at batch 256: 5.8 µs at 64×7 (the
 /// drone's actor in the main job), 5.6 at 64×9 (its critics), 21.2 at 256×4 (Pendulum's
-/// critics); on this kernel 1.7, 1.8 and 3.3 µs.
-///
-/// It also takes a single row of C (m = 1, the output layer's weight gradient of a critic):
-/// A is then a k-vector, the same memory either way, and the crate computes the same ascending
-/// chain there (checked for 2 ≤ n ≤ 1000 and 3 ≤ k ≤ 512), so that row runs on [`blocks`]: 0.3
-/// against 1.5 µs at 1×64×256.
+/// critics); on this kernel 1.7, 1.8 and 3.3 µs. A single row of C goes to [`product`]
+/// instead (see [`usable`]).
 pub(super) fn usable_transposed_a(m: usize, n: usize, k: usize) -> bool {
-    if m == 1 {
-        return n >= 2 && (3..=512).contains(&k) && available();
-    }
-    n <= SKINNY && usable(m, n, k)
+    m >= 2 && n <= SKINNY && usable(m, n, k, false)
 }
 
 /// C (m×n) = Aᵀ·B for A stored k×m and B k×n, both row-major, C overwritten; n small (see
@@ -263,11 +259,6 @@ pub(super) fn usable_transposed_a(m: usize, n: usize, k: usize) -> bool {
 #[target_feature(enable = "avx512f,fma")]
 pub(super) unsafe fn product_transposed_a(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
     debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
-    if m == 1 {
-        // SAFETY: the caller's contract; A (k×1) is the row-major 1×k that `blocks` reads.
-        unsafe { blocks(1, n, k, a, b, c, Epilogue::None) };
-        return;
-    }
     let mut j = 0;
     while j < n {
         let cols = ROWS.min(n - j);
@@ -451,13 +442,16 @@ mod tests {
             (1030, 17, 512),
             (256, 256, 256),
             (256, 2, 256),
+            (1, 64, 256),
+            (1, 1000, 512),
+            (1, 2, 3),
         ];
         let mut checked = 0;
         for (m, n, k) in shapes {
-            if !usable(m, n, k) {
-                continue;
-            }
             for b_trans in [false, true] {
+                if !usable(m, n, k, b_trans) {
+                    continue;
+                }
                 let (a, b) = (values(m * k, 1), values(k * n, 2));
                 // A bias, and a mask with zeros, NaN and both signs (the post-activation of a
                 // ReLU or a tanh would not be negative or NaN, but the passes define them).
@@ -493,13 +487,13 @@ mod tests {
                 }
             }
         }
-        assert!(checked >= 110, "only {checked} cases ran");
+        assert!(checked >= 128, "only {checked} cases ran");
+        assert!(!usable(1, 64, 256, true) && !usable(1, 1, 256, false) && !usable(1, 64, 2, false));
     }
 
     /// A weight gradient `Aᵀ·B` on the skinny kernel gives the crate's bits, on the main job's
     /// and Pendulum's first-layer shapes and on edges of m (not a multiple of 16 or of 64), of n
-    /// (two columns, whole and partial tiles of six, up to the limit of 32) and of k; then a
-    /// single row of C (m = 1) at several widths.
+    /// (two columns, whole and partial tiles of six, up to the limit of 32) and of k.
     #[test]
     fn the_transposed_a_kernel_gives_the_bits_of_the_gemm_crate() {
         if !available() {
@@ -532,19 +526,7 @@ mod tests {
             assert_eq!(differ, 0, "{m}x{n}x{k}: {differ} of {} elements differ", m * n);
         }
         assert!(!usable_transposed_a(64, 33, 256) && !usable_transposed_a(8, 8, 8));
-        // A single row of C, whatever its width.
-        for (n, k) in [(64, 256), (256, 256), (2, 3), (1000, 512), (17, 100)] {
-            assert!(usable_transposed_a(1, n, k), "1x{n}x{k} is not taken");
-            let (a, b) = (values(k, 8), values(k * n, 9));
-            let mut want = vec![f32::NAN; n];
-            super::super::crate_gemm(1, n, k, &a, true, &b, false, &mut want, false);
-            let mut c = vec![f32::NAN; n];
-            // SAFETY: as above.
-            unsafe { product_transposed_a(1, n, k, &a, &b, &mut c) };
-            let differ = c.iter().zip(&want).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
-            assert_eq!(differ, 0, "1x{n}x{k}: {differ} of {n} elements differ");
-        }
-        assert!(!usable_transposed_a(1, 1, 256) && !usable_transposed_a(1, 64, 2));
+        assert!(!usable_transposed_a(1, 64, 256), "a single row goes to the row kernel");
     }
 
     #[test]
